@@ -1,0 +1,196 @@
+"""What the service adds on top of the pipeline, and how fast it accepts uploads.
+
+1. The same ~100K-face mesh through ``salience run``'s pipeline (in-process, warm) and
+   through the HTTP service with one worker (upload → queue → worker → succeeded, seen
+   by a client polling every 10 ms). Target: service ≤ 1.05 × run + 50 ms.
+2. ``POST /v1/jobs`` under 20 concurrent 5 MB uploads (API only, no workers, so the
+   machine's two cores are not busy computing). Reports the client-side latency and the
+   server's own time after the last upload byte arrived (``Server-Timing``), whose p95
+   is the target (< 50 ms).
+
+Usage: ``.venv/bin/python benchmarks/service_overhead.py [--mesh PATH] [--repeats 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+DEFAULT_MESH = ROOT.parent / "shared/data/common-3d-test-models/data/nefertiti.obj"
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Service:
+    def __init__(self, data_dir: Path, workers: int):
+        self.port = _free_port()
+        env = {k: v for k, v in os.environ.items() if not k.startswith("SALIENCE_")}
+        env.update({"SALIENCE_DATA_DIR": str(data_dir), "SALIENCE_MAX_UPLOAD_MB": "64"})
+        self.log = open(data_dir.parent / f"{data_dir.name}.log", "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "--log-level", "warning", "serve",
+             "--port", str(self.port), "--workers", str(workers)],
+            cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+            start_new_session=True)
+        self.base = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.base + "/readyz").status_code == 200:
+                    return
+            except httpx.TransportError:
+                time.sleep(0.1)
+        raise RuntimeError("service did not start")
+
+    def close(self):
+        import signal
+
+        os.killpg(self.proc.pid, signal.SIGTERM)
+        self.proc.wait(timeout=30)
+        self.log.close()
+
+
+def _pct(values, q):
+    return float(np.percentile(np.asarray(values), q))
+
+
+def bench_overhead(mesh_path: Path, repeats: int) -> dict:
+    from service import formats
+    from workers.pipeline import run_pipeline
+    from workers.spec import resolve_spec
+
+    data = mesh_path.read_bytes()
+    fmt = formats.detect_format(mesh_path.name, data[:4096])
+    spec = resolve_spec({"methods": ["lee2005"], "cache": False})
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        run_pipeline(mesh_path, fmt, spec, tmp / "warm")  # imports, caches
+        cli = []
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            run_pipeline(mesh_path, fmt, spec, tmp / f"cli{i}")
+            cli.append(time.perf_counter() - t0)
+        svc = Service(tmp / "svc", workers=1)
+        try:
+            client = httpx.Client(base_url=svc.base, timeout=120)
+            timings = []
+            for i in range(repeats + 1):
+                t0 = time.perf_counter()
+                r = client.post("/v1/jobs", files={"file": (mesh_path.name, data)},
+                                data={"spec": json.dumps({"cache": False})})
+                job_id = r.json()["id"]
+                while True:
+                    job = client.get(f"/v1/jobs/{job_id}").json()
+                    if job["status"] not in ("queued", "running"):
+                        break
+                    time.sleep(0.01)
+                assert job["status"] == "succeeded", job
+                if i:  # the first job warms the worker
+                    timings.append(time.perf_counter() - t0)
+        finally:
+            svc.close()
+    faces = None
+    try:
+        import trimesh
+
+        faces = len(trimesh.load(mesh_path, process=False).faces)
+    except Exception:
+        pass
+    return {"cli": statistics.median(cli), "service": statistics.median(timings),
+            "faces": faces, "mb": len(data) / 2**20}
+
+
+async def _burst(base: str, payloads: list[bytes]) -> tuple[list[float], list[float]]:
+    async with httpx.AsyncClient(base_url=base, timeout=120) as client:
+        async def one(i, body):
+            t0 = time.perf_counter()
+            r = await client.post("/v1/jobs", files={"file": (f"u{i}.obj", body)},
+                                  data={"spec": json.dumps({"cache": False})})
+            dt = time.perf_counter() - t0
+            assert r.status_code == 202, r.text
+            server = float(r.headers["server-timing"].split("dur=")[1]) / 1000
+            return dt, server
+
+        results = await asyncio.gather(*(one(i, b) for i, b in enumerate(payloads)))
+    return [r[0] for r in results], [r[1] for r in results]
+
+
+def bench_uploads(n: int = 20, mb: float = 5.0, rounds: int = 3) -> dict:
+    rng = np.random.default_rng(0)
+    n_vertices = int(mb * 2**20 / 2 / 40)
+
+    def payload(seed: int) -> bytes:
+        v = rng.normal(size=(n_vertices, 3))
+        f = rng.integers(0, n_vertices, size=(n_vertices, 3)) + 1
+        text = "".join(f"v {a:.6f} {b:.6f} {c:.6f}\n" for a, b, c in v)
+        text += "".join(f"f {a} {b} {c}\n" for a, b, c in f)
+        return (f"# {seed}\n" + text).encode()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        svc = Service(Path(tmp) / "api", workers=0)
+        client, server = [], []
+        try:
+            for r in range(rounds):
+                bodies = [payload(r * n + i) for i in range(n)]
+                c, s = asyncio.run(_burst(svc.base, bodies))
+                client += c
+                server += s
+        finally:
+            svc.close()
+    return {"n": n, "mb": len(bodies[0]) / 2**20, "client": client, "server": server}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--mesh", type=Path, default=DEFAULT_MESH)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+
+    o = bench_overhead(args.mesh, args.repeats)
+    budget = 1.05 * o["cli"] + 0.050
+    print(f"\n## Service overhead: {args.mesh.name} ({o['faces']} faces, {o['mb']:.1f} MB), "
+          f"lee2005, median of {args.repeats}, {os.cpu_count()} cores\n")
+    print("| path | seconds | ratio vs run |")
+    print("|---|---|---|")
+    print(f"| salience run (pipeline in-process) | {o['cli']:.3f} | 1.000 |")
+    print(f"| HTTP service, 1 worker (POST → succeeded) | {o['service']:.3f} | "
+          f"{o['service'] / o['cli']:.3f} |")
+    print(f"| added by the service | {o['service'] - o['cli']:+.3f} | budget ≤ "
+          f"{budget - o['cli']:.3f} s → {'PASS' if o['service'] <= budget else 'FAIL'} |")
+
+    u = bench_uploads()
+    p95 = _pct(u["server"], 95)
+    print(f"\n## POST /v1/jobs under {u['n']} concurrent {u['mb']:.1f} MB uploads "
+          f"({len(u['server'])} requests, API only)\n")
+    print("| measure | p50 ms | p95 ms | max ms |")
+    print("|---|---|---|---|")
+    for name, vals in (("server time after the last byte (Server-Timing)", u["server"]),
+                       ("client latency incl. upload over loopback", u["client"])):
+        print(f"| {name} | {_pct(vals, 50) * 1000:.1f} | {_pct(vals, 95) * 1000:.1f} | "
+              f"{max(vals) * 1000:.1f} |")
+    print(f"\ntarget p95 < 50 ms after upload: {'PASS' if p95 < 0.050 else 'FAIL'} "
+          f"({p95 * 1000:.1f} ms)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,226 @@
+"""The HTTP front end (API version 1). It stores uploads, records jobs and queues them;
+it never runs a saliency method itself."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+import uuid
+from typing import Annotated
+
+from fastapi import Depends, FastAPI, Query, Request, Response
+from fastapi.responses import FileResponse, PlainTextResponse, RedirectResponse
+from starlette.concurrency import run_in_threadpool
+
+from service import errors, formats, upload
+from service.auth import authenticate
+from service.errors import ApiError
+from service.metrics import render_metrics
+from service.schemas import (
+    ErrorResponse,
+    Health,
+    Job,
+    JobList,
+    MethodInfo,
+    MethodList,
+    job_from_record,
+)
+from workers.config import Settings, load_settings
+from workers.queue import Context, make_context
+from workers.saliency import methods as method_table
+from workers.spec import JobSpec, SpecError, resolve_spec
+
+log = logging.getLogger("salience.service")
+
+Owner = Annotated[str | None, Depends(authenticate)]
+
+_ERRORS = {s: {"model": ErrorResponse} for s in (401, 404, 413, 415, 422)}
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    ctx = make_context(settings or load_settings())
+    app = FastAPI(
+        title="Salience",
+        version="1.0.0",
+        summary="Perceptual mesh saliency and saliency-guided level of detail.",
+        description="Upload a mesh, choose saliency methods, get back glTF with saliency "
+        "as vertex colours. Jobs are queued and computed by worker processes.",
+    )
+    app.state.ctx = ctx
+    errors.install(app)
+
+    def _job_or_404(job_id: str, owner: str | None) -> dict:
+        rec = ctx.store.get(job_id, owner if ctx.settings.api_keys else None)
+        if rec is None:
+            raise ApiError(404, "job_not_found", f"no job with id {job_id!r}")
+        return rec
+
+    @app.get("/", include_in_schema=False)
+    def index():
+        return RedirectResponse("/docs")
+
+    @app.get("/healthz", response_model=Health, tags=["operations"])
+    def healthz():
+        """The process is up."""
+        return Health(status="ok")
+
+    @app.get("/readyz", response_model=Health, tags=["operations"],
+             responses={503: {"model": Health}})
+    def readyz(response: Response):
+        """The job store and the queue are reachable."""
+        checks: dict[str, str] = {}
+        for name, probe in (("job_store", ctx.store.ping), ("queue", ctx.queue.ping)):
+            try:
+                probe()
+                checks[name] = "ok"
+            except Exception as exc:
+                checks[name] = f"unreachable: {type(exc).__name__}: {exc}"
+        ok = all(v == "ok" for v in checks.values())
+        response.status_code = 200 if ok else 503
+        return Health(status="ready" if ok else "unavailable", checks=checks)
+
+    @app.get("/metrics", response_class=PlainTextResponse, tags=["operations"])
+    def metrics(_owner: Owner):
+        """Prometheus text exposition: jobs by status, stage durations, queue depth."""
+        return PlainTextResponse(render_metrics(ctx),
+                                 media_type="text/plain; version=0.0.4; charset=utf-8")
+
+    @app.get("/v1/methods", response_model=MethodList, tags=["methods"])
+    def list_methods(_owner: Owner):
+        """Every registered saliency method, with its parameter schema and defaults."""
+        return MethodList(methods=[
+            MethodInfo(name=m.name, title=m.title, reference=m.reference, animated=m.animated,
+                       parameters=m.params.model_json_schema(),
+                       defaults=m.params().model_dump(mode="json"))
+            for m in method_table().values()
+        ])
+
+    @app.post(
+        "/v1/jobs", status_code=202, response_model=Job, tags=["jobs"], responses=_ERRORS,
+        openapi_extra={"requestBody": {"required": True, "content": {"multipart/form-data": {
+            "schema": {"type": "object", "required": ["file"], "properties": {
+                "file": {"type": "string", "format": "binary",
+                         "description": "The mesh: " + ", ".join(formats.EXTENSIONS)},
+                "spec": {"type": "string", "description": "JSON job spec (JobSpec schema)",
+                         "contentMediaType": "application/json"},
+            }}}}}},
+    )
+    async def create_job(request: Request, response: Response, owner: Owner):
+        """Upload a mesh with a job spec; the job is queued for the workers.
+
+        An identical upload with an identical spec returns a new job that reuses the
+        earlier succeeded job's artifacts (``cached_from``), unless ``"cache": false``.
+        """
+        temp = ctx.blobs.new_temp(".upload")
+        got = await upload.receive(request, temp, ctx.settings.max_upload_bytes)
+        body_done = time.perf_counter()
+        try:
+            f = got.file
+            try:
+                raw = json.loads(got.fields["spec"]) if got.fields.get("spec") else {}
+            except json.JSONDecodeError as exc:
+                raise ApiError(422, "invalid_spec", f"spec is not valid JSON: {exc}",
+                               field="spec") from None
+            if not isinstance(raw, dict):
+                raise ApiError(422, "invalid_spec", "spec must be a JSON object", field="spec")
+            try:
+                spec = resolve_spec(raw)
+            except SpecError as exc:
+                raise ApiError(422, "invalid_spec", str(exc),
+                               field=f"spec.{exc.field}" if exc.field else "spec") from None
+            try:
+                await run_in_threadpool(formats.check_complete, temp, f.format)
+            except formats.MalformedUpload as exc:
+                raise ApiError(422, "malformed_mesh", str(exc), field="file") from None
+            path = await run_in_threadpool(ctx.blobs.adopt_upload, temp, f.sha256, f.format)
+        finally:
+            temp.unlink(missing_ok=True)
+        rec = await run_in_threadpool(_submit, ctx, owner, f, path, spec)
+        job = job_from_record(rec)
+        response.headers["Location"] = job.url
+        # What the server spent after the last byte arrived (benchmarks/service_overhead.py).
+        response.headers["Server-Timing"] = (
+            f"after-upload;dur={(time.perf_counter() - body_done) * 1000:.2f}")
+        return job
+
+    @app.get("/v1/jobs", response_model=JobList, tags=["jobs"])
+    def list_jobs(request: Request, owner: Owner,
+                  limit: Annotated[int, Query(ge=1, le=200)] = 20,
+                  offset: Annotated[int, Query(ge=0)] = 0,
+                  status: Annotated[str | None, Query(
+                      pattern="^(queued|running|succeeded|failed|cancelled)$")] = None):
+        """Jobs, newest first."""
+        rows, total = ctx.store.list(owner if ctx.settings.api_keys else None, limit, offset,
+                                     status)
+        nxt = None
+        if offset + len(rows) < total:
+            nxt = str(request.url.include_query_params(offset=offset + limit, limit=limit))
+        return JobList(jobs=[job_from_record(r) for r in rows], total=total, limit=limit,
+                       offset=offset, next=nxt)
+
+    @app.get("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"], responses=_ERRORS)
+    def get_job(job_id: str, owner: Owner):
+        """Status, progress, timings, statistics, error and artifacts of one job."""
+        return job_from_record(_job_or_404(job_id, owner))
+
+    @app.delete("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"], responses=_ERRORS)
+    def delete_job(job_id: str, owner: Owner):
+        """Cancel a queued or running job, and delete the job's artifacts.
+
+        The record stays (status ``cancelled`` if it was still active) so the client can
+        see what happened.
+        """
+        _job_or_404(job_id, owner)
+        ctx.store.cancel(job_id)
+        ctx.blobs.delete_artifacts(job_id)
+        ctx.store.mark_artifacts_deleted(job_id)
+        return job_from_record(_job_or_404(job_id, owner))
+
+    @app.get("/v1/jobs/{job_id}/artifacts/{name}", tags=["jobs"], responses={
+        200: {"content": {"model/gltf-binary": {}, "application/json": {},
+                          "application/octet-stream": {}}}, **_ERRORS})
+    def get_artifact(job_id: str, name: str, owner: Owner):
+        """Download one artifact (``saliency.glb``, ``saliency.npz``, ``report.json``)."""
+        rec = _job_or_404(job_id, owner)
+        known = {a["name"]: a for a in rec.get("artifacts") or []}
+        path = ctx.blobs.artifact_path(job_id, name) if name in known else None
+        if path is None:
+            have = ", ".join(known) or "none yet"
+            raise ApiError(404, "artifact_not_found",
+                           f"job {job_id} has no artifact {name!r} (artifacts: {have})")
+        return FileResponse(path, media_type=known[name]["media_type"], filename=name)
+
+    @app.get("/v1/spec-schema", tags=["methods"])
+    def spec_schema(_owner: Owner):
+        """JSON Schema of the job spec sent as the ``spec`` part of ``POST /v1/jobs``."""
+        return JobSpec.model_json_schema()
+
+    return app
+
+
+def _submit(ctx: Context, owner, f: upload.ReceivedFile, path, spec) -> dict:
+    key = spec.cache_key(f.sha256, f.format)
+    base = {
+        "id": uuid.uuid4().hex, "owner": owner, "spec": spec.model_dump(mode="json"),
+        "input_name": f.filename, "input_format": f.format, "input_sha256": f.sha256,
+        "input_size": f.size, "input_path": str(path), "cache_key": key,
+    }
+    if spec.cache:
+        hit = ctx.store.find_cached(key, owner)
+        if hit is not None:
+            ctx.blobs.copy_artifacts(hit["id"], base["id"])
+            now = time.time()
+            return ctx.store.create({
+                **base, "status": "succeeded", "progress": 1.0, "stage": "done (cached)",
+                "started_at": now, "finished_at": now, "cached_from": hit["id"],
+                "stats": hit["stats"], "timings": hit["timings"],
+                "artifacts": ctx.blobs.list_artifacts(base["id"]),
+            })
+    rec = ctx.store.create(base)
+    try:
+        ctx.queue.enqueue(rec["id"])
+    except Exception as exc:
+        ctx.store.fail(rec["id"], None, "queue_unavailable", f"could not queue the job: {exc}")
+        raise ApiError(503, "queue_unavailable", f"the job queue is unreachable: {exc}") from None
+    return rec

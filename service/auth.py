@@ -1,0 +1,33 @@
+"""Optional API keys: when ``SALIENCE_API_KEYS`` is set, a key is required and owns jobs."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+
+from fastapi import Request
+
+from service.errors import ApiError
+
+
+def owner_for_key(key: str) -> str:
+    return hashlib.sha256(key.encode()).hexdigest()[:32]
+
+
+def authenticate(request: Request) -> str | None:
+    """FastAPI dependency: the owner id of the caller, or None on an open server."""
+    keys: tuple[str, ...] = request.app.state.ctx.settings.api_keys
+    if not keys:
+        return None
+    given = request.headers.get("x-api-key")
+    auth = request.headers.get("authorization", "")
+    if given is None and auth.lower().startswith("bearer "):
+        given = auth[7:].strip()
+    if given:
+        for key in keys:
+            if hmac.compare_digest(given.encode(), key.encode()):
+                return owner_for_key(key)
+    raise ApiError(401, "unauthorized",
+                   "this server requires an API key: send 'Authorization: Bearer <key>' "
+                   "or 'X-API-Key: <key>'" + (" (the key given is not valid)" if given else ""),
+                   headers={"WWW-Authenticate": "Bearer"})

@@ -1,0 +1,316 @@
+"""The ``salience`` command: serve, worker, run, submit, jobs, openapi."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+log = logging.getLogger("salience")
+
+
+# helpers ------------------------------------------------------------------------------
+
+def _apply_data_dir(args) -> None:
+    # Children (worker processes, uvicorn's app factory) read settings from the
+    # environment, so flags become environment variables before anything starts.
+    if getattr(args, "data_dir", None):
+        os.environ["SALIENCE_DATA_DIR"] = str(Path(args.data_dir).resolve())
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def build_spec(spec_path: str | None, method_args: list[str] | None,
+               param_args: list[str] | None) -> dict:
+    """The JSON spec from ``--spec`` plus the ``-m``/``-p`` shorthands."""
+    spec: dict = json.loads(Path(spec_path).read_text()) if spec_path else {}
+    if method_args:
+        given = spec.get("methods") or {}
+        if isinstance(given, list):
+            given = {m: {} for m in given}
+        spec["methods"] = {m: dict(given.get(m, {})) for m in method_args}
+    for item in param_args or []:
+        if "=" not in item:
+            raise SystemExit(f"-p expects key=value or method.key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        names = spec.get("methods") or {"lee2005": {}}
+        if isinstance(names, list):
+            names = {m: {} for m in names}
+        if "." in key and key.split(".", 1)[0] in names:
+            method, key = key.split(".", 1)
+        elif len(names) == 1:
+            method = next(iter(names))
+        else:
+            raise SystemExit(f"-p {item!r}: several methods given; write METHOD.{key}=...")
+        names[method][key] = _parse_value(value)
+        spec["methods"] = names
+    return spec
+
+
+class _Bar:
+    """A tqdm progress bar fed with ``(fraction, stage)`` reports."""
+
+    def __init__(self, enabled: bool):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=1000, unit="‰", bar_format="{l_bar}{bar}| {elapsed}<{remaining}",
+                            file=sys.stderr)
+
+    def __call__(self, fraction: float, stage: str) -> None:
+        if self.bar is None:
+            return
+        self.bar.set_description_str(stage[:40].ljust(40))
+        self.bar.n = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+# commands -----------------------------------------------------------------------------
+
+def cmd_serve(args) -> int:
+    _apply_data_dir(args)
+    import uvicorn
+
+    from workers.config import load_settings
+
+    settings = load_settings()
+    if args.host not in ("127.0.0.1", "localhost", "::1") and not settings.api_keys:
+        log.warning("serving on %s without SALIENCE_API_KEYS: anyone who can reach it can "
+                    "submit jobs", args.host)
+    stop = threading.Event()
+    worker: list[subprocess.Popen] = []
+
+    def start_worker():
+        cmd = [sys.executable, "-m", "service.cli", "worker", "--workers", str(args.workers)]
+        worker[:] = [subprocess.Popen(cmd)]
+
+    def supervise():
+        while not stop.wait(1.0):
+            if worker and worker[0].poll() is not None:
+                log.error("worker pool exited with %s; restarting it", worker[0].returncode)
+                start_worker()
+
+    if args.workers > 0:
+        start_worker()
+        threading.Thread(target=supervise, daemon=True).start()
+    try:
+        uvicorn.run("service.app:create_app", factory=True, host=args.host, port=args.port,
+                    log_level=args.log_level)
+    finally:
+        stop.set()
+        for p in worker:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return 0
+
+
+def cmd_worker(args) -> int:
+    _apply_data_dir(args)
+    from workers.config import load_settings
+    from workers.queue import run_consumer
+
+    run_consumer(load_settings(), args.workers)
+    return 0
+
+
+def cmd_run(args) -> int:
+    from service import formats
+    from workers.mesh.errors import MeshError
+    from workers.pipeline import run_pipeline
+    from workers.spec import SpecError, resolve_spec
+
+    path = Path(args.mesh)
+    if not path.is_file():
+        print(f"salience run: no such file: {path}", file=sys.stderr)
+        return 2
+    try:
+        spec = resolve_spec(build_spec(args.spec, args.method, args.param))
+        with open(path, "rb") as fh:
+            fmt = args.format or formats.detect_format(path.name, fh.read(4096))
+        formats.check_complete(path, fmt)
+    except SpecError as exc:
+        print(f"salience run: invalid spec: {exc}", file=sys.stderr)
+        return 2
+    except (formats.UnsupportedFormat, formats.MalformedUpload) as exc:
+        print(f"salience run: {exc}", file=sys.stderr)
+        return 2
+    bar = _Bar(not args.quiet)
+    try:
+        result = run_pipeline(path, fmt, spec, args.output, bar)
+    except MeshError as exc:
+        bar.close()
+        print(f"salience run: {exc.code}: {exc.message}", file=sys.stderr)
+        return 1
+    bar.close()
+    total = sum(result.timings.values())
+    print(json.dumps({"output": str(Path(args.output).resolve()), "artifacts": result.artifacts,
+                      "timings_s": result.timings, "total_s": round(total, 3)}, indent=2))
+    return 0
+
+
+def _client(args):
+    import httpx
+
+    headers = {"X-API-Key": args.api_key} if args.api_key else {}
+    return httpx.Client(base_url=args.server.rstrip("/"), headers=headers, timeout=60)
+
+
+def cmd_submit(args) -> int:
+    spec = build_spec(args.spec, args.method, args.param)
+    path = Path(args.mesh)
+    with _client(args) as client, open(path, "rb") as fh:
+        r = client.post("/v1/jobs", files={"file": (path.name, fh)},
+                        data={"spec": json.dumps(spec)})
+        if r.status_code >= 400:
+            print(f"salience submit: HTTP {r.status_code}: {r.text}", file=sys.stderr)
+            return 1
+        job = r.json()
+        if not args.wait:
+            print(json.dumps(job, indent=2))
+            return 0
+        bar = _Bar(not args.quiet)
+        while job["status"] in ("queued", "running"):
+            bar(job["progress"]["fraction"], job["progress"]["stage"] or job["status"])
+            time.sleep(0.25)
+            job = client.get(f"/v1/jobs/{job['id']}").json()
+        bar(job["progress"]["fraction"], job["status"])
+        bar.close()
+        if job["status"] != "succeeded":
+            err = job.get("error") or {}
+            print(f"salience submit: job {job['status']}: {err.get('code')}: "
+                  f"{err.get('message')}", file=sys.stderr)
+            return 1
+        if args.output:
+            out = Path(args.output)
+            out.mkdir(parents=True, exist_ok=True)
+            for a in job["artifacts"]:
+                (out / a["name"]).write_bytes(client.get(a["url"]).content)
+        print(json.dumps(job, indent=2))
+    return 0
+
+
+def cmd_jobs(args) -> int:
+    with _client(args) as client:
+        r = client.get("/v1/jobs", params={"limit": args.limit})
+        if r.status_code >= 400:
+            print(f"salience jobs: HTTP {r.status_code}: {r.text}", file=sys.stderr)
+            return 1
+        for j in r.json()["jobs"]:
+            print(f"{j['id']}  {j['status']:<9}  {j['progress']['fraction']:>4.0%}  "
+                  f"{j['created_at']}  {j['input']['name']}")
+    return 0
+
+
+def openapi_document() -> dict:
+    """The OpenAPI document, independent of the environment it is generated in."""
+    from service.app import create_app
+    from workers.config import load_settings
+
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = load_settings(tmp).with_(redis_url=None,
+                                            database_url=f"sqlite:///{tmp}/jobs.sqlite3",
+                                            api_keys=())
+        return create_app(settings).openapi()
+
+
+def cmd_openapi(args) -> int:
+    text = json.dumps(openapi_document(), indent=2, sort_keys=True) + "\n"
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.output).write_text(text)
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="salience", description=__doc__)
+    p.add_argument("--log-level", default="info",
+                   choices=["critical", "error", "warning", "info", "debug"])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="HTTP API plus worker processes (embedded default)")
+    s.add_argument("--host", default=os.environ.get("SALIENCE_HOST", "127.0.0.1"))
+    s.add_argument("--port", type=int, default=int(os.environ.get("SALIENCE_PORT", "8000")))
+    s.add_argument("--workers", type=int, default=int(os.environ.get("SALIENCE_WORKERS", "2")),
+                   help="worker processes to start beside the API (0: API only)")
+    s.add_argument("--data-dir", help="uploads, artifacts, SQLite files (SALIENCE_DATA_DIR)")
+    s.set_defaults(func=cmd_serve)
+
+    w = sub.add_parser("worker", help="worker processes only (scale-out)")
+    w.add_argument("--workers", type=int, default=int(os.environ.get("SALIENCE_WORKERS", "2")))
+    w.add_argument("--data-dir")
+    w.set_defaults(func=cmd_worker)
+
+    r = sub.add_parser("run", help="run the pipeline on one mesh in this process")
+    r.add_argument("mesh")
+    r.add_argument("-o", "--output", required=True, help="output directory")
+    _spec_args(r)
+    r.add_argument("--format", help="override the format detected from the file name")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    sb = sub.add_parser("submit", help="submit a mesh to a running server")
+    sb.add_argument("mesh")
+    _spec_args(sb)
+    _server_args(sb)
+    sb.add_argument("--wait", action="store_true", help="poll with a progress bar until done")
+    sb.add_argument("-o", "--output", help="with --wait: download the artifacts here")
+    sb.add_argument("-q", "--quiet", action="store_true")
+    sb.set_defaults(func=cmd_submit)
+
+    j = sub.add_parser("jobs", help="list jobs on a running server")
+    _server_args(j)
+    j.add_argument("--limit", type=int, default=20)
+    j.set_defaults(func=cmd_jobs)
+
+    o = sub.add_parser("openapi", help="write the OpenAPI document")
+    o.add_argument("-o", "--output", default="openapi/openapi.json")
+    o.set_defaults(func=cmd_openapi)
+    return p
+
+
+def _spec_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--spec", help="JSON job spec file (the same spec the API takes)")
+    p.add_argument("-m", "--method", action="append",
+                   help="saliency method (repeatable); shorthand for spec.methods")
+    p.add_argument("-p", "--param", action="append",
+                   help="method parameter: key=value (one method) or METHOD.key=value")
+
+
+def _server_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--server", default=os.environ.get("SALIENCE_SERVER",
+                                                       "http://127.0.0.1:8000"))
+    p.add_argument("--api-key", default=os.environ.get("SALIENCE_API_KEY"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

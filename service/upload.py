@@ -1,0 +1,179 @@
+"""Streaming multipart upload: the mesh goes straight to the blob store's temp area.
+
+Starlette's form parser would spool the file first and only then let us check its
+size; parsing the stream ourselves rejects an oversize or mis-typed upload as soon
+as the bytes show it, and hashes the file while it is written (content addressing).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fastapi import Request
+from python_multipart.multipart import MultipartParser, parse_options_header
+
+from service import formats
+from service.errors import ApiError
+
+FILE_FIELD = "file"
+TEXT_FIELDS = ("spec",)
+_MAX_TEXT = 1 << 20
+_SNIFF = 4096
+
+
+@dataclass
+class ReceivedFile:
+    filename: str
+    path: Path
+    size: int = 0
+    sha256: str = ""
+    format: str = ""
+
+
+@dataclass
+class Received:
+    fields: dict[str, str] = field(default_factory=dict)
+    file: ReceivedFile | None = None
+
+
+class _Collector:
+    """Callback target for python-multipart; raises ApiError to abort the stream."""
+
+    def __init__(self, temp: Path, max_bytes: int):
+        self.temp, self.max_bytes = temp, max_bytes
+        self.result = Received()
+        self._header_field = b""
+        self._header_value = b""
+        self._headers: dict[bytes, bytes] = {}
+        self._name = ""
+        self._filename: str | None = None
+        self._text = bytearray()
+        self._fh = None
+        self._hash = None
+        self._head = bytearray()
+        self._sniffed = False
+
+    # headers
+    def on_part_begin(self):
+        self._headers, self._name, self._filename = {}, "", None
+        self._text = bytearray()
+
+    def on_header_field(self, data, start, end):
+        self._header_field += data[start:end]
+
+    def on_header_value(self, data, start, end):
+        self._header_value += data[start:end]
+
+    def on_header_end(self):
+        self._headers[self._header_field.lower()] = self._header_value
+        self._header_field, self._header_value = b"", b""
+
+    def on_headers_finished(self):
+        _, opts = parse_options_header(self._headers.get(b"content-disposition", b""))
+        self._name = opts.get(b"name", b"").decode("utf-8", "replace")
+        fn = opts.get(b"filename")
+        self._filename = fn.decode("utf-8", "replace") if fn is not None else None
+        if self._filename is not None:
+            if self._name != FILE_FIELD:
+                raise ApiError(422, "invalid_request",
+                               f"unexpected file field {self._name!r}; send the mesh as 'file'",
+                               field=self._name)
+            if self.result.file is not None:
+                raise ApiError(422, "invalid_request", "only one 'file' part is accepted",
+                               field=FILE_FIELD)
+            self.result.file = ReceivedFile(filename=Path(self._filename).name or "upload",
+                                            path=self.temp)
+            self._fh = open(self.temp, "wb")
+            self._hash = hashlib.sha256()
+        elif self._name not in TEXT_FIELDS:
+            raise ApiError(422, "invalid_request",
+                           f"unexpected form field {self._name!r}; expected 'file' and 'spec'",
+                           field=self._name)
+
+    # body
+    def on_part_data(self, data, start, end):
+        chunk = data[start:end]
+        if self._fh is None:
+            self._text += chunk
+            if len(self._text) > _MAX_TEXT:
+                raise ApiError(413, "too_large", f"form field {self._name!r} exceeds 1 MiB")
+            return
+        f = self.result.file
+        f.size += len(chunk)
+        if f.size > self.max_bytes:
+            raise ApiError(413, "too_large",
+                           f"upload exceeds the limit of {self.max_bytes / 2**20:g} MiB")
+        if not self._sniffed:
+            self._head += chunk[: _SNIFF - len(self._head)]
+            if len(self._head) >= _SNIFF:
+                self._sniff()
+        self._hash.update(chunk)
+        self._fh.write(chunk)
+
+    def _sniff(self):
+        self._sniffed = True
+        try:
+            self.result.file.format = formats.detect_format(self.result.file.filename,
+                                                            bytes(self._head))
+        except formats.UnsupportedFormat as exc:
+            raise ApiError(415, "unsupported_format", str(exc), field=FILE_FIELD) from None
+        except formats.MalformedUpload as exc:
+            raise ApiError(422, "malformed_mesh", str(exc), field=FILE_FIELD) from None
+
+    def on_part_end(self):
+        if self._fh is not None:
+            if self.result.file.size == 0:
+                raise ApiError(422, "empty_upload", "the uploaded file is empty",
+                               field=FILE_FIELD)
+            if not self._sniffed:
+                self._sniff()
+            self._fh.close()
+            self._fh = None
+            self.result.file.sha256 = self._hash.hexdigest()
+        elif self._name:
+            try:
+                self.result.fields[self._name] = self._text.decode("utf-8")
+            except UnicodeDecodeError:
+                raise ApiError(422, "invalid_spec", f"form field {self._name!r} is not UTF-8",
+                               field=self._name) from None
+
+    def close(self):
+        if self._fh is not None:
+            self._fh.close()
+
+
+async def receive(request: Request, temp: Path, max_bytes: int) -> Received:
+    """Parse a ``multipart/form-data`` body, writing the file part to ``temp``."""
+    ctype, opts = parse_options_header(request.headers.get("content-type", ""))
+    if ctype != b"multipart/form-data" or b"boundary" not in opts:
+        raise ApiError(415, "unsupported_media_type",
+                       "send multipart/form-data with a 'file' part (the mesh) and an optional "
+                       "'spec' part (JSON)")
+    declared = request.headers.get("content-length")
+    if declared and declared.isdigit() and int(declared) > max_bytes + _MAX_TEXT + 65536:
+        raise ApiError(413, "too_large",
+                       f"upload of {int(declared) / 2**20:.1f} MiB exceeds the limit of "
+                       f"{max_bytes / 2**20:g} MiB")
+    collector = _Collector(temp, max_bytes)
+    callbacks = {name: getattr(collector, name) for name in (
+        "on_part_begin", "on_part_data", "on_part_end", "on_header_field", "on_header_value",
+        "on_header_end", "on_headers_finished")}
+    parser = MultipartParser(opts[b"boundary"], callbacks)
+    try:
+        async for chunk in request.stream():
+            parser.write(chunk)
+        parser.finalize()
+    except ApiError:
+        collector.close()
+        temp.unlink(missing_ok=True)
+        raise
+    except Exception as exc:
+        collector.close()
+        temp.unlink(missing_ok=True)
+        raise ApiError(400, "bad_request", f"could not parse the multipart body: {exc}") from None
+    if collector.result.file is None:
+        raise ApiError(422, "invalid_request", "no 'file' part: upload the mesh as 'file'",
+                       field=FILE_FIELD)
+    return collector.result

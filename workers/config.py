@@ -1,0 +1,76 @@
+"""Settings shared by the HTTP front end, the workers and the CLI, read from ``SALIENCE_*``.
+
+Every variable is listed in README's configuration table; keep the two in step.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+
+def _env(name: str, default: str | None = None) -> str | None:
+    value = os.environ.get(f"SALIENCE_{name}")
+    return value if value not in (None, "") else default
+
+
+def _float(name: str, default: float) -> float:
+    raw = _env(name)
+    try:
+        return float(raw) if raw is not None else default
+    except ValueError as exc:
+        raise ValueError(f"SALIENCE_{name} must be a number, got {raw!r}") from exc
+
+
+@dataclass(frozen=True)
+class Settings:
+    data_dir: Path
+    database_url: str
+    redis_url: str | None
+    queue_name: str = "salience"
+    api_keys: tuple[str, ...] = ()
+    max_upload_bytes: int = 512 * 1024 * 1024
+    job_time_limit_s: float = 3600.0
+    lease_timeout_s: float = 30.0
+    heartbeat_s: float = 2.0
+    reap_interval_s: float = 5.0
+    max_attempts: int = 2
+    workers: int = 2
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def uploads_dir(self) -> Path:
+        return self.data_dir / "uploads"
+
+    @property
+    def artifacts_dir(self) -> Path:
+        return self.data_dir / "artifacts"
+
+    @property
+    def queue_path(self) -> Path:
+        return self.data_dir / "queue.sqlite3"
+
+    def with_(self, **changes) -> Settings:
+        return replace(self, **changes)
+
+
+def load_settings(data_dir: str | os.PathLike | None = None) -> Settings:
+    """Read the environment; ``data_dir`` (the CLI's ``--data-dir``) overrides it."""
+    root = Path(data_dir or _env("DATA_DIR", ".salience")).expanduser().resolve()
+    database_url = _env("DATABASE_URL") or f"sqlite:///{root / 'jobs.sqlite3'}"
+    keys = tuple(k.strip() for k in (_env("API_KEYS", "") or "").split(",") if k.strip())
+    return Settings(
+        data_dir=root,
+        database_url=database_url,
+        redis_url=_env("REDIS_URL"),
+        queue_name=_env("QUEUE_NAME", "salience") or "salience",
+        api_keys=keys,
+        max_upload_bytes=int(_float("MAX_UPLOAD_MB", 512) * 1024 * 1024),
+        job_time_limit_s=_float("JOB_TIME_LIMIT_S", 3600),
+        lease_timeout_s=_float("LEASE_TIMEOUT_S", 30),
+        heartbeat_s=_float("HEARTBEAT_S", 2),
+        reap_interval_s=_float("REAP_INTERVAL_S", 5),
+        max_attempts=int(_float("MAX_ATTEMPTS", 2)),
+        workers=int(_float("WORKERS", 2)),
+    )

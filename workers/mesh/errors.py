@@ -1,0 +1,43 @@
+"""The one exception type that mesh input/output raises for bad input.
+
+A worker turns :class:`MeshError` into a failed job whose error is
+``{"code": err.code, "message": err.message}``; anything else escaping the mesh
+package is a bug, not bad input.
+"""
+
+from __future__ import annotations
+
+#: Every code :class:`MeshError` is raised with, and what it means.
+CODES: dict[str, str] = {
+    "unsupported_format": "the format is not one Salience reads",
+    "unparseable_mesh": "the parser could not read the file (garbage, truncated, malformed)",
+    "external_resource": "a glTF refers to a file outside the upload (buffer or image URI)",
+    "empty_mesh": "the file parsed but holds no vertices or no triangle mesh",
+    "no_faces": "the file has vertices but no faces (a point cloud or lines)",
+    "non_finite": "some vertex coordinates are NaN or infinite",
+    "bad_face_index": "a face refers to a vertex index outside the vertex list",
+    "degenerate_mesh": "nothing usable remains after dropping degenerate and duplicate faces",
+}
+
+
+class MeshError(ValueError):
+    """Bad mesh input, with a stable machine-readable ``code``.
+
+    Parameters
+    ----------
+    code : str
+        One of :data:`CODES`.
+    message : str
+        What is wrong, for a person: counts, indices, the parser's own message.
+    """
+
+    def __init__(self, code: str, message: str) -> None:
+        if code not in CODES:
+            raise ValueError(f"unknown MeshError code {code!r}")
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+
+    def to_dict(self) -> dict[str, str]:
+        """The job error body, ``{"code": ..., "message": ...}``."""
+        return {"code": self.code, "message": self.message}

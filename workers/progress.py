@@ -1,0 +1,21 @@
+"""The progress callback every long stage reports through."""
+
+from collections.abc import Callable
+
+#: ``progress(fraction, stage)``: ``fraction`` in [0, 1] of the current unit of work,
+#: ``stage`` a short human-readable name ("curvature", "scale 3/5", ...).
+Progress = Callable[[float, str], None]
+
+
+def null_progress(fraction: float, stage: str) -> None:
+    """A progress callback that ignores every report."""
+
+
+def scaled(progress: Progress, start: float, end: float, prefix: str = "") -> Progress:
+    """Map a sub-task's [0, 1] progress onto ``[start, end]`` of the parent's."""
+
+    def report(fraction: float, stage: str) -> None:
+        f = min(max(float(fraction), 0.0), 1.0)
+        progress(start + (end - start) * f, f"{prefix}{stage}" if prefix else stage)
+
+    return report

@@ -1,0 +1,176 @@
+"""The queue: a Huey instance (SQLite file by default, Redis when configured).
+
+The queue only carries job ids. What a job is, and whether it still needs running,
+is decided by the job store (see :mod:`workers.store.jobstore`), so a message that is
+delivered twice, or late, is harmless.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+from huey import Huey, RedisHuey, SqliteHuey
+from huey.consumer import Consumer, ConsumerStopped
+
+from workers.config import Settings, load_settings
+from workers.store.blobs import BlobStore
+from workers.store.jobstore import JobStore
+
+log = logging.getLogger("salience.queue")
+
+TASK_NAME = "salience.run_job"
+
+
+@dataclass
+class Context:
+    """What a worker or the front end needs to reach the shared state."""
+
+    settings: Settings
+    store: JobStore
+    blobs: BlobStore
+    queue: Queue
+
+
+class Queue:
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        if settings.redis_url:
+            self.huey: Huey = RedisHuey(
+                settings.queue_name,
+                url=settings.redis_url,
+                results=False,
+                blocking=True,
+                read_timeout=1,
+            )
+        else:
+            settings.data_dir.mkdir(parents=True, exist_ok=True)
+            self.huey = SqliteHuey(
+                settings.queue_name, filename=str(settings.queue_path), results=False, timeout=30
+            )
+        self.task = self.huey.task(name=TASK_NAME)(_run_job_task)
+
+    @property
+    def backend(self) -> str:
+        return "redis" if self.settings.redis_url else "sqlite"
+
+    def enqueue(self, job_id: str) -> None:
+        self.task(job_id)
+
+    def pending(self) -> int:
+        return int(self.huey.pending_count())
+
+    def ping(self) -> None:
+        if self.settings.redis_url:
+            self.huey.storage.conn.ping()
+        else:
+            self.huey.pending_count()
+
+    def flush(self) -> None:
+        self.huey.flush()
+
+
+def make_context(settings: Settings | None = None) -> Context:
+    settings = settings or load_settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    store = JobStore(settings.database_url)
+    store.create_schema()
+    return Context(
+        settings=settings, store=store, blobs=BlobStore(settings.data_dir), queue=Queue(settings)
+    )
+
+
+_worker_context: Context | None = None
+
+
+def _context() -> Context:
+    global _worker_context
+    if _worker_context is None:
+        _worker_context = make_context()
+    return _worker_context
+
+
+def _run_job_task(job_id: str) -> None:
+    from workers.runner import execute_job
+
+    execute_job(job_id, _context())
+
+
+# The consumer ------------------------------------------------------------------------
+
+
+def reap_once(ctx: Context) -> None:
+    """Recover jobs whose worker vanished, and queued jobs whose message was lost."""
+    s = ctx.settings
+    for job in ctx.store.stale_running(s.lease_timeout_s):
+        silent = time.time() - (job["heartbeat_at"] or 0)
+        who = job["worker"] or "unknown worker"
+        if job["attempts"] < s.max_attempts:
+            reason = f"{who} stopped heartbeating {silent:.0f} s ago (attempt {job['attempts']})"
+            if ctx.store.requeue(job["id"], job["attempts"], reason):
+                log.warning("job %s: %s; retrying", job["id"], reason)
+                ctx.queue.enqueue(job["id"])
+        else:
+            msg = (
+                f"the worker running this job ({who}) stopped responding {silent:.0f} s "
+                f"ago; giving up after {job['attempts']} attempts"
+            )
+            if ctx.store.fail(job["id"], job["attempts"], "worker_lost", msg):
+                log.error("job %s: %s", job["id"], msg)
+    # A queued job with nothing pending in the queue lost its message (e.g. a worker
+    # was killed between dequeue and claim). Re-sending is harmless: claims are fenced.
+    if ctx.queue.pending() == 0:
+        for job_id in ctx.store.queued_ids(older_than_s=s.lease_timeout_s):
+            log.warning("job %s is queued but not in the queue; re-enqueueing", job_id)
+            ctx.queue.enqueue(job_id)
+
+
+def _reaper_loop(ctx: Context, stop: threading.Event) -> None:
+    while not stop.wait(ctx.settings.reap_interval_s):
+        try:
+            reap_once(ctx)
+        except Exception:  # the reaper must outlive a database hiccup
+            log.exception("reaper pass failed")
+
+
+def run_consumer(settings: Settings, processes: int) -> None:
+    """Run ``processes`` worker processes until SIGINT/SIGTERM, plus the lease reaper."""
+    global _worker_context
+    # Import the heavy modules once here so forked workers start warm.
+    importlib.import_module("workers.pipeline")
+    from workers.saliency import methods
+
+    methods()
+    ctx = make_context(settings)
+    _worker_context = ctx
+    consumer = Consumer(
+        ctx.queue.huey,
+        workers=processes,
+        worker_type="process",
+        periodic=False,
+        initial_delay=0.05,
+        backoff=1.2,
+        max_delay=0.25,
+        health_check_interval=1,
+    )
+    ctx.store.dispose()  # no pooled connections cross the fork into the workers
+    consumer.start()
+    stop = threading.Event()
+    reaper = threading.Thread(
+        target=_reaper_loop, args=(ctx, stop), daemon=True, name="salience-reaper"
+    )
+    reaper.start()
+    log.info("salience worker: %d processes on the %s queue", processes, ctx.queue.backend)
+    health_ts = time.monotonic()
+    try:
+        while True:
+            try:
+                health_ts = consumer.loop(health_ts)
+            except ConsumerStopped:
+                break
+    finally:
+        stop.set()
+        ctx.queue.huey.notify_interrupted_tasks()

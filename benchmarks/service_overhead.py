@@ -136,7 +136,8 @@ async def _burst(base: str, payloads: list[bytes]) -> tuple[list[float], list[fl
 
 def bench_uploads(n: int = 20, mb: float = 5.0, rounds: int = 3) -> dict:
     rng = np.random.default_rng(0)
-    n_vertices = int(mb * 2**20 / 2 / 40)
+    # An OBJ line 'v x y z' is ~31 bytes and 'f a b c' ~22: as many faces as vertices.
+    n_vertices = int(mb * 2**20 / 53)
 
     def payload(seed: int) -> bytes:
         v = rng.normal(size=(n_vertices, 3))

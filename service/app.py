@@ -40,6 +40,7 @@ _ERRORS = {s: {"model": ErrorResponse} for s in (401, 404, 413, 415, 422)}
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     ctx = make_context(settings or load_settings())
+    method_table()  # import the method modules now, not in the first request
     app = FastAPI(
         title="Salience",
         version="1.0.0",

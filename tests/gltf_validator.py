@@ -20,12 +20,19 @@ SCRIPT = ROOT / "tools" / "gltf_validate.mjs"
 PACKAGE = ROOT / "node_modules" / "gltf-validator"
 
 
+def _missing(reason: str):
+    # CI sets SALIENCE_REQUIRE_VALIDATOR=1: there a missing validator is a failure.
+    if os.environ.get("SALIENCE_REQUIRE_VALIDATOR") == "1":
+        pytest.fail(reason + " (required: SALIENCE_REQUIRE_VALIDATOR=1)")
+    pytest.skip(reason)
+
+
 def _node() -> str:
     node = shutil.which("node")
     if node is None:
-        pytest.skip("node is not installed; the glTF validator needs it (make test installs it)")
+        _missing("node is not installed; the glTF validator needs it (make test installs it)")
     if not PACKAGE.is_dir():
-        pytest.skip("node_modules/gltf-validator is missing; run `npm ci` (make test does)")
+        _missing("node_modules/gltf-validator is missing; run `npm ci` (make test does)")
     return node
 
 

@@ -11,6 +11,7 @@ import importlib
 import logging
 import threading
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 from huey import Huey, RedisHuey, SqliteHuey
@@ -52,13 +53,16 @@ class Queue:
                 settings.queue_name, filename=str(settings.queue_path), results=False, timeout=30
             )
         self.task = self.huey.task(name=TASK_NAME)(_run_job_task)
+        self._enqueue_lock = threading.Lock() if not settings.redis_url else nullcontext()
 
     @property
     def backend(self) -> str:
         return "redis" if self.settings.redis_url else "sqlite"
 
     def enqueue(self, job_id: str) -> None:
-        self.task(job_id)
+        # Same reason as the job store's write lock: SQLite's busy handler sleeps.
+        with self._enqueue_lock:
+            self.task(job_id)
 
     def pending(self) -> int:
         return int(self.huey.pending_count())

@@ -84,6 +84,7 @@ class JobStore:
         self._engine: sa.Engine | None = None
         self._pid = -1
         self._lock = threading.Lock()
+        self._write_lock = threading.Lock()
 
     # plumbing ------------------------------------------------------------------------
     @property
@@ -115,6 +116,12 @@ class JobStore:
             return engine
         return sa.create_engine(self.url, pool_pre_ping=True, pool_size=5, max_overflow=5)
 
+    def _begin(self):
+        """A write transaction; on SQLite, threads of one process take turns first."""
+        if self.url.startswith("sqlite"):
+            return _Serialised(self._write_lock, self.engine.begin())
+        return self.engine.begin()
+
     @property
     def dialect(self) -> str:
         return self.engine.dialect.name
@@ -141,14 +148,14 @@ class JobStore:
             "artifacts_deleted": False,
             **record,
         }
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             conn.execute(jobs.insert().values(**row))
         return self.get(row["id"])  # type: ignore[return-value]
 
     def cancel(self, job_id: str) -> bool:
         """Cancel a queued or running job. True when it was active."""
         now = time.time()
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             res = conn.execute(
                 jobs.update()
                 .where(jobs.c.id == job_id, jobs.c.status.in_(ACTIVE))
@@ -163,7 +170,7 @@ class JobStore:
         return res.rowcount > 0
 
     def mark_artifacts_deleted(self, job_id: str) -> None:
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             conn.execute(
                 jobs.update()
                 .where(jobs.c.id == job_id)
@@ -233,7 +240,7 @@ class JobStore:
     def claim(self, job_id: str, worker: str) -> int | None:
         """Queued → running. Returns the attempt number, or None if not claimable."""
         now = time.time()
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             res = conn.execute(
                 jobs.update()
                 .where(jobs.c.id == job_id, jobs.c.status == QUEUED)
@@ -262,7 +269,7 @@ class JobStore:
             values["progress"] = float(progress)
         if stage is not None:
             values["stage"] = stage[:128]
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             conn.execute(
                 jobs.update()
                 .where(jobs.c.id == job_id, jobs.c.attempts == attempt, jobs.c.status == RUNNING)
@@ -278,7 +285,7 @@ class JobStore:
     def succeed(
         self, job_id: str, attempt: int, *, timings: dict, stats: dict, artifacts: list
     ) -> bool:
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             res = conn.execute(
                 jobs.update()
                 .where(jobs.c.id == job_id, jobs.c.attempts == attempt, jobs.c.status == RUNNING)
@@ -302,7 +309,7 @@ class JobStore:
         cond = [jobs.c.id == job_id, jobs.c.status.in_(ACTIVE)]
         if attempt is not None:
             cond.append(jobs.c.attempts == attempt)
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             res = conn.execute(
                 jobs.update()
                 .where(*cond)
@@ -319,7 +326,7 @@ class JobStore:
 
     def requeue(self, job_id: str, attempt: int, reason: str) -> bool:
         """Running → queued after a lost worker, keeping the reason for the record."""
-        with self.engine.begin() as conn:
+        with self._begin() as conn:
             res = conn.execute(
                 jobs.update()
                 .where(jobs.c.id == job_id, jobs.c.attempts == attempt, jobs.c.status == RUNNING)
@@ -359,3 +366,24 @@ class JobStore:
                 },
             )
             conn.execute(stmt)
+
+
+class _Serialised:
+    """Hold a lock for the span of a transaction context manager."""
+
+    def __init__(self, lock: threading.Lock, inner):
+        self._lock, self._inner = lock, inner
+
+    def __enter__(self):
+        self._lock.acquire()
+        try:
+            return self._inner.__enter__()
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def __exit__(self, *exc):
+        try:
+            return self._inner.__exit__(*exc)
+        finally:
+            self._lock.release()

@@ -1,0 +1,156 @@
+"""How well saliency methods predict human fixations (opt-in quality benchmark).
+
+Data: the 17 meshes of ../shared/data/fandos-eyetracking (``meshes/<name>.obj.gz``) with
+VR eye-tracking of 32 people (``fixations/<name>.txt.gz``: rows ``X Y Z Nx Ny Nz time
+binTerm``, not in vertex order). Every mesh is welded by position (loaded with
+``process=False``, vertices merged by position only, degenerate and duplicate faces
+dropped — what the pipeline hands a method); every fixation row is mapped to its
+nearest welded vertex with a k-d tree. A vertex receiving several rows (the resampled
+meshes MaxPlanck, meca, sofa) takes the mean ``time`` and the max ``binTerm`` of its
+rows. On the vertices that receive a row we report:
+
+- ROC AUC of the saliency against ``binTerm`` (rank / Mann–Whitney statistic, ties
+  averaged; 0.5 = chance);
+- Pearson and Spearman correlation of the saliency with fixation ``time``.
+
+Two peers run in the same process: ``|H|`` (min–max normalised absolute mean
+curvature, the "curvature-based model" Lee et al. and Kim et al. 2010 compare with)
+and ``random`` (uniform noise, seed 0). Nothing here tunes any method: every method
+runs with its ``Params()`` defaults.
+
+Usage: ``.venv/bin/python benchmarks/fidelity.py [METHOD ...] [--meshes NAME ...]``
+(default: every registered static method).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+from scipy.stats import rankdata
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from workers.geometry import mean_curvature, minmax_normalise  # noqa: E402
+from workers.progress import null_progress  # noqa: E402
+from workers.saliency import methods  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data" / "fandos-eyetracking"
+
+
+def load_welded(path: Path) -> trimesh.Trimesh:
+    with gzip.open(path) as fh:
+        raw = trimesh.load(fh, file_type="obj", process=False, force="mesh")
+    m = trimesh.Trimesh(raw.vertices, raw.faces, process=False)
+    m.merge_vertices(merge_tex=True, merge_norm=True)
+    m.update_faces(m.nondegenerate_faces())
+    m.update_faces(m.unique_faces())
+    m.remove_unreferenced_vertices()
+    return trimesh.Trimesh(m.vertices, m.faces, process=False)
+
+
+def fixations_on_vertices(mesh: trimesh.Trimesh, path: Path):
+    rows = np.loadtxt(path)
+    dist, nearest = cKDTree(mesh.vertices).query(rows[:, :3])
+    verts, inverse = np.unique(nearest, return_inverse=True)
+    counts = np.bincount(inverse)
+    time_mean = np.bincount(inverse, weights=rows[:, 6]) / counts
+    positive = np.zeros(len(verts), dtype=bool)
+    np.logical_or.at(positive, inverse, rows[:, 7] > 0.5)
+    return verts, time_mean, positive, float(dist.max()), len(rows)
+
+
+def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
+    """ROC AUC as the Mann–Whitney U statistic over average ranks (ties count ½)."""
+    n_pos = int(positive.sum())
+    n_neg = len(positive) - n_pos
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    ranks = rankdata(scores)
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def correlations(scores: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    if np.ptp(scores) == 0 or np.ptp(target) == 0:
+        return float("nan"), float("nan")
+    pearson = float(np.corrcoef(scores, target)[0, 1])
+    spearman = float(np.corrcoef(rankdata(scores), rankdata(target))[0, 1])
+    return pearson, spearman
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("methods", nargs="*", help="method names (default: all registered)")
+    ap.add_argument("--meshes", nargs="*", help="subset of mesh names")
+    ap.add_argument("--no-peers", action="store_true", help="skip the |H| and random peers")
+    a = ap.parse_args()
+
+    table = methods()
+    names = a.methods or [n for n, m in sorted(table.items()) if not m.animated]
+    unknown = [n for n in names if n not in table]
+    if unknown:
+        sys.exit(f"unknown method(s) {unknown}; registered: {sorted(table)}")
+    scorers: dict[str, object] = {
+        n: (lambda mesh, m=table[n]: m.compute(mesh, m.params(), null_progress)) for n in names
+    }
+    if not a.no_peers:
+        scorers["|H| (peer)"] = lambda mesh: minmax_normalise(
+            np.abs(mean_curvature(mesh.vertices, mesh.faces))
+        )
+        scorers["random (peer)"] = lambda mesh: np.random.default_rng(0).random(len(mesh.vertices))
+
+    mesh_paths = sorted((DATA / "meshes").glob("*.obj.gz"))
+    if a.meshes:
+        mesh_paths = [p for p in mesh_paths if p.name.removesuffix(".obj.gz") in a.meshes]
+    results: dict[str, list[tuple[str, float, float, float, float]]] = {n: [] for n in scorers}
+    print(
+        f"{'mesh':<11}{'vertices':>9}{'rows':>7}{'mapped':>8}{'pos':>6}{'max d':>9}  "
+        + "  ".join(f"{n[:14]:>14} AUC / r / ρ / s" for n in scorers)
+    )
+    for path in mesh_paths:
+        name = path.name.removesuffix(".obj.gz")
+        mesh = load_welded(path)
+        verts, fix_time, positive, max_d, n_rows = fixations_on_vertices(
+            mesh, DATA / "fixations" / f"{name}.txt.gz"
+        )
+        cells = []
+        for method, scorer in scorers.items():
+            t = time.perf_counter()
+            s = np.asarray(scorer(mesh), dtype=np.float64)
+            elapsed = time.perf_counter() - t
+            auc = roc_auc(s[verts], positive)
+            r, rho = correlations(s[verts], fix_time)
+            results[method].append((name, auc, r, rho, elapsed))
+            cells.append(f"{auc:>14.3f} {r:>5.2f} {rho:>5.2f} {elapsed:>5.1f}")
+        print(
+            f"{name:<11}{len(mesh.vertices):>9,}{n_rows:>7,}{len(verts):>8,}"
+            f"{int(positive.sum()):>6}{max_d:>9.2g}  " + "  ".join(cells),
+            flush=True,
+        )
+
+    print()
+    print(
+        f"{'method':<16}{'meshes':>7}{'mean AUC':>10}{'median AUC':>12}{'mean r':>8}"
+        f"{'mean ρ':>8}{'AUC>0.5':>9}{'total s':>9}"
+    )
+    for method, rows in results.items():
+        auc = np.array([x[1] for x in rows])
+        r = np.array([x[2] for x in rows])
+        rho = np.array([x[3] for x in rows])
+        secs = sum(x[4] for x in rows)
+        print(
+            f"{method:<16}{len(rows):>7}{np.nanmean(auc):>10.3f}{np.nanmedian(auc):>12.3f}"
+            f"{np.nanmean(r):>8.3f}{np.nanmean(rho):>8.3f}"
+            f"{int(np.sum(auc > 0.5)):>6}/{len(rows):<2}{secs:>9.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

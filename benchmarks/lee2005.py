@@ -163,7 +163,13 @@ def main() -> None:
         "--worker", nargs=4, metavar=("MESH", "ALGO", "REPEATS", "OUT"), help=argparse.SUPPRESS
     )
     ap.add_argument("--sampled", nargs=3, metavar=("MESH", "SAMPLE", "OUT"), help=argparse.SUPPRESS)
+    ap.add_argument("--prepare", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.prepare:
+        for name in a.prepare:
+            load(name)
+        print("{}")
+        return
     if a.worker:
         worker(a.worker[0], a.worker[1], int(a.worker[2]), a.worker[3])
         return
@@ -171,7 +177,13 @@ def main() -> None:
         sampled_raw_fidelity(a.sampled[0], int(a.sampled[1]), a.sampled[2])
         return
 
-    print(f"machine: {os.cpu_count()} CPUs; times are medians of {a.repeats} (exact: 1 run)")
+    # Build the subdivided meshes in their own process first, so that building them
+    # does not count in the workers' peak RSS.
+    run("--prepare", *a.only)
+    print(
+        f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start; "
+        f"fast: median of {a.repeats} runs (1M: of {max(1, min(a.repeats, 2))}), exact: 1 run"
+    )
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.only:
@@ -220,7 +232,8 @@ def main() -> None:
             f"{r['fast_rss']:>12.0f}{r['fast_drss']:>10.0f}{r['pearson']:>9.4f}  "
             f"{r['pearson_what']}"
         )
-    print("\nTargets: ≤ 3 s at ~100K, ≤ 30 s at ~1M, ≤ 2048 MB; Pearson ≥ 0.95.")
+    print(f"\nload average at end {os.getloadavg()[0]:.2f}")
+    print("Targets: ≤ 3 s at ~100K, ≤ 30 s at ~1M, ≤ 2048 MB; Pearson ≥ 0.95.")
 
 
 if __name__ == "__main__":

@@ -47,10 +47,24 @@ class Service:
         env.update({"SALIENCE_DATA_DIR": str(data_dir), "SALIENCE_MAX_UPLOAD_MB": "64"})
         self.log = open(data_dir.parent / f"{data_dir.name}.log", "wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "--log-level", "warning", "serve",
-             "--port", str(self.port), "--workers", str(workers)],
-            cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT,
-            start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "service.cli",
+                "--log-level",
+                "warning",
+                "serve",
+                "--port",
+                str(self.port),
+                "--workers",
+                str(workers),
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         self.base = f"http://127.0.0.1:{self.port}"
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -95,8 +109,11 @@ def bench_overhead(mesh_path: Path, repeats: int) -> dict:
             timings = []
             for i in range(repeats + 1):
                 t0 = time.perf_counter()
-                r = client.post("/v1/jobs", files={"file": (mesh_path.name, data)},
-                                data={"spec": json.dumps({"cache": False})})
+                r = client.post(
+                    "/v1/jobs",
+                    files={"file": (mesh_path.name, data)},
+                    data={"spec": json.dumps({"cache": False})},
+                )
                 job_id = r.json()["id"]
                 while True:
                     job = client.get(f"/v1/jobs/{job_id}").json()
@@ -115,16 +132,24 @@ def bench_overhead(mesh_path: Path, repeats: int) -> dict:
         faces = len(trimesh.load(mesh_path, process=False).faces)
     except Exception:
         pass
-    return {"cli": statistics.median(cli), "service": statistics.median(timings),
-            "faces": faces, "mb": len(data) / 2**20}
+    return {
+        "cli": statistics.median(cli),
+        "service": statistics.median(timings),
+        "faces": faces,
+        "mb": len(data) / 2**20,
+    }
 
 
 async def _burst(base: str, payloads: list[bytes]) -> tuple[list[float], list[float]]:
     async with httpx.AsyncClient(base_url=base, timeout=120) as client:
+
         async def one(i, body):
             t0 = time.perf_counter()
-            r = await client.post("/v1/jobs", files={"file": (f"u{i}.obj", body)},
-                                  data={"spec": json.dumps({"cache": False})})
+            r = await client.post(
+                "/v1/jobs",
+                files={"file": (f"u{i}.obj", body)},
+                data={"spec": json.dumps({"cache": False})},
+            )
             dt = time.perf_counter() - t0
             assert r.status_code == 202, r.text
             server = float(r.headers["server-timing"].split("dur=")[1]) / 1000
@@ -161,36 +186,51 @@ def bench_uploads(n: int = 20, mb: float = 5.0, rounds: int = 3) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--mesh", type=Path, default=DEFAULT_MESH)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 
     o = bench_overhead(args.mesh, args.repeats)
     budget = 1.05 * o["cli"] + 0.050
-    print(f"\n## Service overhead: {args.mesh.name} ({o['faces']} faces, {o['mb']:.1f} MB), "
-          f"lee2005, median of {args.repeats}, {os.cpu_count()} cores\n")
+    print(
+        f"\n## Service overhead: {args.mesh.name} ({o['faces']} faces, {o['mb']:.1f} MB), "
+        f"lee2005, median of {args.repeats}, {os.cpu_count()} cores\n"
+    )
     print("| path | seconds | ratio vs run |")
     print("|---|---|---|")
     print(f"| salience run (pipeline in-process) | {o['cli']:.3f} | 1.000 |")
-    print(f"| HTTP service, 1 worker (POST → succeeded) | {o['service']:.3f} | "
-          f"{o['service'] / o['cli']:.3f} |")
-    print(f"| added by the service | {o['service'] - o['cli']:+.3f} | budget ≤ "
-          f"{budget - o['cli']:.3f} s → {'PASS' if o['service'] <= budget else 'FAIL'} |")
+    print(
+        f"| HTTP service, 1 worker (POST → succeeded) | {o['service']:.3f} | "
+        f"{o['service'] / o['cli']:.3f} |"
+    )
+    print(
+        f"| added by the service | {o['service'] - o['cli']:+.3f} | budget ≤ "
+        f"{budget - o['cli']:.3f} s → {'PASS' if o['service'] <= budget else 'FAIL'} |"
+    )
 
     u = bench_uploads()
     p95 = _pct(u["server"], 95)
-    print(f"\n## POST /v1/jobs under {u['n']} concurrent {u['mb']:.1f} MB uploads "
-          f"({len(u['server'])} requests, API only)\n")
+    print(
+        f"\n## POST /v1/jobs under {u['n']} concurrent {u['mb']:.1f} MB uploads "
+        f"({len(u['server'])} requests, API only)\n"
+    )
     print("| measure | p50 ms | p95 ms | max ms |")
     print("|---|---|---|---|")
-    for name, vals in (("server time after the last byte (Server-Timing)", u["server"]),
-                       ("client latency incl. upload over loopback", u["client"])):
-        print(f"| {name} | {_pct(vals, 50) * 1000:.1f} | {_pct(vals, 95) * 1000:.1f} | "
-              f"{max(vals) * 1000:.1f} |")
-    print(f"\ntarget p95 < 50 ms after upload: {'PASS' if p95 < 0.050 else 'FAIL'} "
-          f"({p95 * 1000:.1f} ms)")
+    for name, vals in (
+        ("server time after the last byte (Server-Timing)", u["server"]),
+        ("client latency incl. upload over loopback", u["client"]),
+    ):
+        print(
+            f"| {name} | {_pct(vals, 50) * 1000:.1f} | {_pct(vals, 95) * 1000:.1f} | "
+            f"{max(vals) * 1000:.1f} |"
+        )
+    print(
+        f"\ntarget p95 < 50 ms after upload: {'PASS' if p95 < 0.050 else 'FAIL'} "
+        f"({p95 * 1000:.1f} ms)"
+    )
 
 
 if __name__ == "__main__":

@@ -24,6 +24,8 @@ from service.schemas import (
     JobList,
     MethodInfo,
     MethodList,
+    SimplifierInfo,
+    SimplifierList,
     job_from_record,
 )
 from workers.config import Settings, load_settings
@@ -191,6 +193,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise ApiError(404, "artifact_not_found",
                            f"job {job_id} has no artifact {name!r} (artifacts: {have})")
         return FileResponse(path, media_type=known[name]["media_type"], filename=name)
+
+    @app.get("/v1/simplifiers", response_model=SimplifierList, tags=["methods"])
+    def list_simplifiers(_owner: Owner):
+        """Every registered simplifier for LODs, with its parameter schema and defaults."""
+        from workers.simplify import simplifiers
+
+        return SimplifierList(simplifiers=[
+            SimplifierInfo(name=s.name, title=s.title, reference=s.reference,
+                           needs_saliency=s.needs_saliency,
+                           parameters=s.params.model_json_schema(),
+                           defaults=s.params().model_dump(mode="json"))
+            for s in simplifiers().values()
+        ])
 
     @app.get("/v1/spec-schema", tags=["methods"])
     def spec_schema(_owner: Owner):

@@ -34,9 +34,15 @@ def _parse_value(text: str):
 
 
 def build_spec(spec_path: str | None, method_args: list[str] | None,
-               param_args: list[str] | None) -> dict:
-    """The JSON spec from ``--spec`` plus the ``-m``/``-p`` shorthands."""
+               param_args: list[str] | None, simplifier: str | None = None,
+               lod_args: list[str] | None = None) -> dict:
+    """The JSON spec from ``--spec`` plus the ``-m``/``-p``/``--simplifier``/``--lod``
+    shorthands."""
     spec: dict = json.loads(Path(spec_path).read_text()) if spec_path else {}
+    if simplifier:
+        spec["simplifier"] = {**(spec.get("simplifier") or {}), "name": simplifier}
+    if lod_args:
+        spec["lods"] = [{"faces": int(v)} if float(v) >= 1 else float(v) for v in lod_args]
     if method_args:
         given = spec.get("methods") or {}
         if isinstance(given, list):
@@ -145,7 +151,8 @@ def cmd_run(args) -> int:
         print(f"salience run: no such file: {path}", file=sys.stderr)
         return 2
     try:
-        spec = resolve_spec(build_spec(args.spec, args.method, args.param))
+        spec = resolve_spec(build_spec(args.spec, args.method, args.param, args.simplifier,
+                                       args.lod))
         with open(path, "rb") as fh:
             fmt = args.format or formats.detect_format(path.name, fh.read(4096))
         formats.check_complete(path, fmt)
@@ -177,7 +184,7 @@ def _client(args):
 
 
 def cmd_submit(args) -> int:
-    spec = build_spec(args.spec, args.method, args.param)
+    spec = build_spec(args.spec, args.method, args.param, args.simplifier, args.lod)
     path = Path(args.mesh)
     with _client(args) as client, open(path, "rb") as fh:
         r = client.post("/v1/jobs", files={"file": (path.name, fh)},
@@ -297,6 +304,9 @@ def _spec_args(p: argparse.ArgumentParser) -> None:
                    help="saliency method (repeatable); shorthand for spec.methods")
     p.add_argument("-p", "--param", action="append",
                    help="method parameter: key=value (one method) or METHOD.key=value")
+    p.add_argument("--simplifier", help="simplifier for the LODs (default saliency_weighted)")
+    p.add_argument("--lod", action="append",
+                   help="a level of detail: a ratio in (0, 1) or a face count (repeatable)")
 
 
 def _server_args(p: argparse.ArgumentParser) -> None:

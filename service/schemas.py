@@ -79,6 +79,19 @@ class MethodList(BaseModel):
     methods: list[MethodInfo]
 
 
+class SimplifierInfo(BaseModel):
+    name: str
+    title: str
+    reference: str
+    needs_saliency: bool
+    parameters: dict[str, Any] = Field(description="JSON Schema of the parameters.")
+    defaults: dict[str, Any] = Field(description="The default parameter values.")
+
+
+class SimplifierList(BaseModel):
+    simplifiers: list[SimplifierInfo]
+
+
 class Health(BaseModel):
     status: str
     checks: dict[str, str] = Field(default_factory=dict)

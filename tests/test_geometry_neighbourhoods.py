@@ -9,6 +9,7 @@ from workers.geometry import (
     bounding_box_diagonal,
     gaussian_weighted_averages,
     gaussian_weighted_averages_grid,
+    grid_nodes,
     mean_edge_length,
     radius_pairs,
 )
@@ -103,6 +104,10 @@ def test_grid_is_mirror_symmetric():
 
 
 def test_bad_inputs():
+    box = trimesh.creation.box().vertices
+    assert grid_nodes(box, 0.1) == 23**3
+    with pytest.raises(ValueError, match="max_nodes"):
+        gaussian_weighted_averages_grid(box, np.ones(8), [0.1], max_nodes=1000)
     pts = np.zeros((4, 3))
     with pytest.raises(ValueError, match="sigmas"):
         gaussian_weighted_averages(pts, np.ones(4), [0.0])

@@ -14,7 +14,7 @@ from workers.geometry import (
     vertex_adjacency,
 )
 from workers.saliency import lee2005, methods
-from workers.saliency.lee2005 import Params, centre_surround_maps, compute
+from workers.saliency.lee2005 import Params, centre_surround_maps, combine_maps, compute
 
 EXACT = Params(algorithm="exact")
 FAST = Params(algorithm="fast")
@@ -67,8 +67,12 @@ def one_bump_result(kind: str, params: Params) -> np.ndarray:
     key = (kind, params.algorithm)
     if key not in _CACHE:
         mesh = bumped_sphere()
-        fn = compute if kind == "saliency" else centre_surround_maps
-        _CACHE[key] = fn(mesh, params)
+        raw = centre_surround_maps(mesh, params)
+        _CACHE["raw", params.algorithm] = raw
+        _CACHE["saliency", params.algorithm] = combine_maps(raw, mesh.faces, params)
+        # The split is what compute() does.
+        if params is EXACT:
+            np.testing.assert_array_equal(_CACHE["saliency", "exact"], compute(mesh, EXACT))
     return _CACHE[key]
 
 
@@ -179,11 +183,17 @@ def test_fast_path_agrees_with_exact_on_small_meshes(name, featured, exact_featu
     assert pearson(exact, fast) >= 0.95
 
 
-def test_auto_uses_exact_below_the_threshold_and_fast_above(one_bump):
+def test_auto_uses_exact_below_the_threshold_and_fast_above_reporting_progress(one_bump):
     auto = compute(one_bump, Params())
     np.testing.assert_array_equal(auto, one_bump_result("saliency", EXACT))
-    auto_fast = compute(one_bump, Params(exact_max_vertices=100))
+    calls = []
+    auto_fast = compute(one_bump, Params(exact_max_vertices=100), lambda f, s: calls.append((f, s)))
     np.testing.assert_array_equal(auto_fast, one_bump_result("saliency", FAST))
+    fractions = [f for f, _ in calls]
+    assert len(calls) >= 5  # stages and one report per grid scale
+    assert all(0.0 <= f <= 1.0 for f in fractions)
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert all(isinstance(s, str) and s for _, s in calls)
 
 
 def test_itti_stage_promotes_one_bump_over_many_equal_bumps():
@@ -237,8 +247,16 @@ def odd_meshes():
     }
 
 
-@pytest.mark.parametrize("name", list(odd_meshes()))
-@pytest.mark.parametrize("params", [EXACT, FAST], ids=["exact", "fast"])
+# Unreferenced vertices are dropped before either path runs, so exact covers that case.
+ODD_CASES = [
+    pytest.param(name, params, id=f"{p_id}-{name}")
+    for name in odd_meshes()
+    for params, p_id in ((EXACT, "exact"), (FAST, "fast"))
+    if not (name == "unreferenced_vertex" and params is FAST)
+]
+
+
+@pytest.mark.parametrize(("name", "params"), ODD_CASES)
 def test_small_open_and_multi_component_meshes_never_crash(name, params):
     mesh = odd_meshes()[name]
     s = compute(mesh, params)
@@ -249,8 +267,7 @@ def test_small_open_and_multi_component_meshes_never_crash(name, params):
         assert np.all(s == 0.0)
     if name == "unreferenced_vertex":
         assert s[-1] == 0.0
-        if params is EXACT:  # one grid call per mesh is enough for the fast path
-            np.testing.assert_allclose(s[:-1], compute(bumped_sphere(subdivisions=3), params))
+        np.testing.assert_allclose(s[:-1], compute(bumped_sphere(subdivisions=3), params))
 
 
 @pytest.mark.parametrize(
@@ -270,16 +287,14 @@ def test_unusable_input_raises_value_error(mesh, message):
         compute(mesh, Params())
 
 
-def test_progress_is_reported_in_order():
-    calls = []
-    compute(
-        bumped_sphere(subdivisions=4), Params(algorithm="fast"), lambda f, s: calls.append((f, s))
-    )
-    fractions = [f for f, _ in calls]
-    assert len(calls) >= 5
-    assert all(0.0 <= f <= 1.0 for f in fractions)
-    assert fractions == sorted(fractions) and fractions[-1] == 1.0
-    assert all(isinstance(s, str) and s for _, s in calls)
+def test_scales_too_small_for_a_grid_fall_back_to_exact_sums(one_bump):
+    # ε = 0.001% of the diagonal would need a grid of ~10¹⁴ nodes; those sums run exactly
+    # (each neighbourhood is the vertex alone, so every map is 0).
+    tiny = Params(algorithm="fast", epsilon_fraction=1e-5)
+    assert np.all(compute(one_bump, tiny) == 0.0)
+    mixed = Params(algorithm="fast", scales=[0.01, 6.0])
+    maps = centre_surround_maps(one_bump, mixed)
+    assert np.all(maps[0] == 0.0) and maps[1].max() > 0
 
 
 def test_registered_with_documented_parameters():

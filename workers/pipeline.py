@@ -14,19 +14,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from workers.mesh.errors import MeshError
 from workers.mesh.export import export_npz, export_saliency_glb
 from workers.mesh.load import load_mesh
+from workers.mesh.lods import combine_lods
 from workers.mesh.repair import prepare_surface
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import methods
-from workers.spec import PIPELINE_VERSION, ResolvedSpec
+from workers.spec import PIPELINE_VERSION, LodTarget, ResolvedSpec
 
 ARTIFACTS = ("saliency.glb", "saliency.npz", "report.json")
 
 # Share of the progress bar each stage gets; methods share the remainder equally.
-_LOAD, _REPAIR, _EXPORT = 0.05, 0.05, 0.05
+_LOAD, _REPAIR, _EXPORT, _LODS = 0.05, 0.05, 0.05, 0.35
 
 
 @dataclass
@@ -83,9 +85,11 @@ def run_pipeline(
         "load_notes": loaded.notes,
     }
 
+    on_surface: dict[str, np.ndarray] = {}
     saliency: dict[str, np.ndarray] = {}
     start = _LOAD + _REPAIR
-    share = (1.0 - start - _EXPORT) / len(spec.methods)
+    lod_share = _LODS if spec.lods else 0.0
+    share = (1.0 - start - _EXPORT - lod_share) / len(spec.methods)
     for i, name in enumerate(spec.methods):
         method = table[name]
         lo, hi = start + i * share, start + (i + 1) * share
@@ -102,36 +106,129 @@ def run_pipeline(
             )
         if not np.all(np.isfinite(values)):
             raise RuntimeError(f"method {name} returned non-finite saliency values")
+        on_surface[name] = np.clip(values, 0.0, 1.0)
         # Back to the input's own vertex order (seam-split vertices share a value).
-        saliency[name] = np.clip(values, 0.0, 1.0)[surface.to_surface]
+        saliency[name] = on_surface[name][surface.to_surface]
 
-    progress(1.0 - _EXPORT, "export")
+    artifacts = list(ARTIFACTS)
+    progress(1.0 - _EXPORT - lod_share, "export")
     with timer.stage("export"):
         export_saliency_glb(
             loaded.input, saliency, spec.color_by, spec.colormap, out / "saliency.glb"
         )
         export_npz(saliency, out / "saliency.npz")
-        report = {
-            "pipeline_version": PIPELINE_VERSION,
-            "input": {"path": Path(input_path).name, "format": input_format},
-            "spec": spec.model_dump(mode="json"),
-            "stats": stats,
-            "saliency": {
-                name: {
-                    "min": float(v.min()),
-                    "max": float(v.max()),
-                    "mean": float(v.mean()),
-                    "p95": float(np.percentile(v, 95)),
-                    "reference": table[name].reference,
-                }
-                for name, v in saliency.items()
-            },
-            "timings_s": timer.timings,
-            "host": {"python": platform.python_version(), "numpy": np.__version__},
-        }
-        (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+
+    lod_reports: list[dict] = []
+    if spec.lods:
+        lo = 1.0 - _EXPORT - lod_share
+        lod_reports = build_lods(
+            loaded.input,
+            surface,
+            on_surface,
+            spec,
+            out,
+            timer,
+            scaled(progress, lo, 1.0 - _EXPORT / 2, prefix="lods: "),
+        )
+        artifacts += [f"lod{i}.glb" for i in range(1, len(lod_reports) + 1)] + ["lods.glb"]
+        stats["lods"] = lod_reports
+
+    report = {
+        "pipeline_version": PIPELINE_VERSION,
+        "input": {"path": Path(input_path).name, "format": input_format},
+        "spec": spec.model_dump(mode="json"),
+        "stats": stats,
+        "saliency": {
+            name: {
+                "min": float(v.min()),
+                "max": float(v.max()),
+                "mean": float(v.mean()),
+                "p95": float(np.percentile(v, 95)),
+                "reference": table[name].reference,
+            }
+            for name, v in saliency.items()
+        },
+        "lods": lod_reports,
+        "timings_s": timer.timings,
+        "host": {"python": platform.python_version(), "numpy": np.__version__},
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
     progress(1.0, "done")
-    return PipelineResult(stats=stats, timings=timer.timings, artifacts=list(ARTIFACTS))
+    return PipelineResult(stats=stats, timings=timer.timings, artifacts=artifacts)
+
+
+def lod_targets(spec: ResolvedSpec, surface_faces: int) -> list[int]:
+    """Face counts of the requested levels (ratios are of the welded surface's faces)."""
+    targets = []
+    for i, lod in enumerate(spec.lods):
+        faces = lod.faces if isinstance(lod, LodTarget) else int(round(lod * surface_faces))
+        if faces >= (targets[-1] if targets else surface_faces):
+            raise MeshError(
+                "lod_too_large",
+                f"LOD {i + 1} asks for {faces} faces but the "
+                f"level above it has {targets[-1] if targets else surface_faces}",
+            )
+        targets.append(max(faces, 4))
+    return targets
+
+
+def build_lods(
+    input_mesh,
+    surface,
+    on_surface: dict[str, np.ndarray],
+    spec: ResolvedSpec,
+    out: Path,
+    timer: _Timer,
+    progress: Progress,
+) -> list[dict]:
+    """Cascaded LODs of the welded surface, one GLB each plus ``lods.glb`` (MSFT_lod)."""
+    from scipy.spatial import cKDTree
+
+    from workers.metrics import error_report
+    from workers.simplify import get as get_simplifier
+    from workers.simplify.attributes import transfer_attributes
+    from workers.simplify.lod import lod_chain
+
+    chosen = spec.simplifier
+    simplifier = get_simplifier(chosen.name)
+    driver = on_surface[chosen.saliency]
+    targets = lod_targets(spec, len(surface.mesh.faces))
+    with timer.stage("simplify"):
+        levels = lod_chain(
+            surface.mesh,
+            driver,
+            targets,
+            simplifier,
+            simplifier.params(**chosen.params),
+            scaled(progress, 0.0, 0.7),
+        )
+    reports, paths = [], [out / "saliency.glb"]
+    with timer.stage("lod_export"):
+        for i, level in enumerate(levels, start=1):
+            progress(0.7 + 0.3 * (i - 1) / len(levels), f"LOD {i}")
+            mesh, carried = transfer_attributes(input_mesh, surface.to_surface, level)
+            # Every method's map follows its vertices' lineage; the driving map is the
+            # one the simplifier carried through its collapses.
+            to_level = cKDTree(level.vertices).query(mesh.vertices)[1]
+            maps = {name: values[level.source][to_level] for name, values in on_surface.items()}
+            maps[chosen.saliency] = np.clip(carried, 0.0, 1.0)
+            path = out / f"lod{i}.glb"
+            export_saliency_glb(mesh, maps, spec.color_by, spec.colormap, path)
+            paths.append(path)
+            lod_mesh = trimesh.Trimesh(level.vertices, level.faces, process=False)
+            reports.append(
+                {
+                    "level": i,
+                    "target_faces": targets[i - 1],
+                    "simplifier": chosen.name,
+                    "saliency": chosen.saliency,
+                    **error_report(surface.mesh, driver, lod_mesh),
+                }
+            )
+        combine_lods(
+            paths, [len(surface.mesh.faces)] + [len(lv.faces) for lv in levels], out / "lods.glb"
+        )
+    return reports
 
 
 __all__ = ["run_pipeline", "PipelineResult", "MeshError", "ARTIFACTS"]

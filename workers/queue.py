@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 import threading
 import time
 from contextlib import nullcontext
@@ -54,6 +55,11 @@ class Queue:
             )
         self.task = self.huey.task(name=TASK_NAME)(_run_job_task)
         self._enqueue_lock = threading.Lock() if not settings.redis_url else nullcontext()
+        if not settings.redis_url:  # see JobStore: locks must not cross fork() held
+            os.register_at_fork(after_in_child=self._reset_lock)
+
+    def _reset_lock(self) -> None:
+        self._enqueue_lock = threading.Lock()
 
     @property
     def backend(self) -> str:

@@ -29,6 +29,28 @@ class SpecError(ValueError):
         self.message = message
 
 
+class SimplifierSpec(BaseModel):
+    """Which simplifier builds the LODs, driven by which saliency map."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(
+        default="saliency_weighted", description="A simplifier (see GET /v1/simplifiers)."
+    )
+    saliency: str | None = Field(
+        default=None,
+        description="The requested method whose map drives the simplifier (default: "
+        "color_by, else the first method).",
+    )
+    params: dict[str, Any] = Field(default_factory=dict, description="The simplifier's parameters.")
+
+
+class LodTarget(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    faces: int = Field(ge=4, description="Target face count of this level.")
+
+
 class JobSpec(BaseModel):
     """A saliency job. Unknown fields are rejected so typos do not pass silently."""
 
@@ -49,6 +71,15 @@ class JobSpec(BaseModel):
         description="Reuse an earlier succeeded job's artifacts for an identical upload "
         "and spec instead of recomputing.",
     )
+    simplifier: SimplifierSpec | None = Field(
+        default=None, description="How to build the LODs (used when lods is given)."
+    )
+    lods: list[float | LodTarget] = Field(
+        default_factory=list,
+        description="Levels of detail, each a ratio of the surface's faces in (0, 1) or "
+        '{"faces": N}. Cascaded: each level is simplified from the previous one, so '
+        "they must shrink.",
+    )
     time_limit_s: float | None = Field(
         default=None,
         gt=0,
@@ -63,6 +94,12 @@ class JobSpec(BaseModel):
         return value
 
 
+class ResolvedSimplifier(BaseModel):
+    name: str
+    saliency: str | None
+    params: dict[str, Any]
+
+
 class ResolvedSpec(BaseModel):
     """A spec with every method's parameters filled in and validated."""
 
@@ -71,6 +108,8 @@ class ResolvedSpec(BaseModel):
     colormap: str
     cache: bool
     time_limit_s: float | None
+    simplifier: ResolvedSimplifier | None = None
+    lods: list[float | LodTarget] = Field(default_factory=list)
 
     def cache_key(self, input_sha256: str, input_format: str) -> str:
         body = self.model_dump(exclude={"cache", "time_limit_s"})
@@ -120,10 +159,59 @@ def resolve_spec(raw: dict[str, Any] | JobSpec | None) -> ResolvedSpec:
         raise SpecError(
             "color_by", f"{color_by!r} is not one of the requested methods ({', '.join(resolved)})"
         )
+    simplifier = _resolve_simplifier(spec, resolved, color_by)
     return ResolvedSpec(
         methods=resolved,
         color_by=color_by,
         colormap=spec.colormap,
         cache=spec.cache,
         time_limit_s=spec.time_limit_s,
+        simplifier=simplifier,
+        lods=spec.lods,
+    )
+
+
+def _resolve_simplifier(
+    spec: JobSpec, resolved: dict[str, dict[str, Any]], color_by: str
+) -> ResolvedSimplifier | None:
+    if not spec.lods:
+        if spec.simplifier is not None:
+            raise SpecError("lods", "a simplifier was given but no lods to build")
+        return None
+    previous_ratio, previous_faces = 1.0, None
+    for i, lod in enumerate(spec.lods):
+        if isinstance(lod, LodTarget):
+            if previous_faces is not None and lod.faces >= previous_faces:
+                raise SpecError(f"lods.{i}", "levels are cascaded: face counts must shrink")
+            previous_faces = lod.faces
+        else:
+            if not 0.0 < lod < previous_ratio:
+                raise SpecError(
+                    f"lods.{i}", "a ratio must lie in (0, 1) and below the previous level's"
+                )
+            previous_ratio = lod
+    from workers.simplify import simplifiers
+
+    chosen = spec.simplifier or SimplifierSpec()
+    table = simplifiers()
+    if chosen.name not in table:
+        raise SpecError(
+            "simplifier.name",
+            f"unknown simplifier {chosen.name!r}; known simplifiers: {', '.join(sorted(table))}",
+        )
+    entry = table[chosen.name]
+    driver = chosen.saliency or color_by
+    if driver not in resolved:
+        raise SpecError(
+            "simplifier.saliency",
+            f"{driver!r} is not one of the requested "
+            f"methods ({', '.join(resolved)}); add it to methods",
+        )
+    try:
+        params = entry.params.model_validate(chosen.params or {})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise SpecError(f"simplifier.params.{_loc(err['loc'])}", err["msg"]) from None
+    return ResolvedSimplifier(
+        name=chosen.name, saliency=driver, params=params.model_dump(mode="json")
     )

@@ -29,6 +29,7 @@ from workers.geometry.measures import bounding_box_diagonal, mean_edge_length
 from workers.geometry.neighbourhoods import (
     gaussian_weighted_averages,
     gaussian_weighted_averages_grid,
+    grid_nodes,
     radius_pairs,
 )
 from workers.geometry.normalisation import itti_normalise, local_maxima, minmax_normalise
@@ -41,6 +42,7 @@ __all__ = [
     "cotangent_weights",
     "gaussian_weighted_averages",
     "gaussian_weighted_averages_grid",
+    "grid_nodes",
     "itti_normalise",
     "local_maxima",
     "mean_curvature",

@@ -22,7 +22,6 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import scipy.fft
-import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
@@ -224,6 +223,56 @@ def _trilinear(
     return idx, wts
 
 
+def grid_nodes(points: ArrayLike, sigma: float, cell: float = 0.5) -> int:
+    """Number of nodes of the grid :func:`gaussian_weighted_averages_grid` uses for σ."""
+    p = _as_points(points, "points")
+    if len(p) == 0:
+        return 0
+    _, shape = _grid_frame(p.min(axis=0), p.max(axis=0), cell * sigma)
+    return int(np.prod(shape, dtype=np.int64))
+
+
+def _even_kernel_rfftn(
+    kern: NDArray[np.float64], fft_shape: tuple[int, ...]
+) -> NDArray[np.float64]:
+    """``rfftn`` of a small kernel centred at index 0 and even along every axis.
+
+    Evenness makes the transform real and separable into cosine sums, computed as
+    three small matrix products instead of an FFT of a zero-padded full-size grid.
+    """
+    rc = kern.shape[0] // 2
+    offsets = np.arange(-rc, rc + 1)
+    lengths = list(fft_shape)
+    n_freq = [lengths[0], lengths[1], lengths[2] // 2 + 1]
+    cos = [
+        np.cos(2 * np.pi * np.outer(np.arange(n_freq[d]), offsets) / lengths[d]) for d in range(3)
+    ]
+    t = np.tensordot(kern, cos[2], axes=([2], [1]))  # (a, b, k3)
+    t = np.tensordot(cos[1], t, axes=([1], [1]))  # (k2, a, k3)
+    return np.tensordot(cos[0], t, axes=([1], [1]))  # (k1, k2, k3)
+
+
+def _convolve_and_sample(
+    weights: NDArray[np.float64],
+    flat: NDArray[np.int64],
+    shape: tuple[int, int, int],
+    fft_shape: tuple[int, ...],
+    kern_hat: NDArray[np.float64],
+    ctr_idx: NDArray[np.int64],
+    ctr_wts: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Splat ``weights`` at node ``flat``, convolve by FFT, interpolate at the centres."""
+    size = shape[0] * shape[1] * shape[2]
+    grid = np.bincount(flat, weights=weights.ravel(), minlength=size).reshape(shape)
+    spec = scipy.fft.rfftn(grid, s=fft_shape, workers=-1)
+    del grid
+    spec *= kern_hat
+    conv = scipy.fft.irfftn(spec, s=fft_shape, workers=-1)
+    del spec
+    conv = np.ascontiguousarray(conv[: shape[0], : shape[1], : shape[2]]).ravel()
+    return (conv[ctr_idx] * ctr_wts).sum(axis=1)
+
+
 def gaussian_weighted_averages_grid(
     points: ArrayLike,
     field: ArrayLike,
@@ -232,6 +281,7 @@ def gaussian_weighted_averages_grid(
     centres: ArrayLike | None = None,
     *,
     cell: float = 0.5,
+    max_nodes: int = 16_000_000,
     progress: ProgressFn | None = None,
 ) -> NDArray[np.float64]:
     """Fast approximation of :func:`gaussian_weighted_averages` on voxel grids.
@@ -243,10 +293,19 @@ def gaussian_weighted_averages_grid(
     cell : float, optional
         Grid spacing in units of σ (``h = cell · σ``); smaller is more accurate and
         costs ``cell⁻³`` in grid size.
+    max_nodes : int, optional
+        Largest grid allowed (each node costs about 50 bytes at the peak); see
+        :func:`grid_nodes`.
 
     Returns
     -------
     ndarray of float64, shape (s, q) or (s, q, c)
+
+    Raises
+    ------
+    ValueError
+        When a grid would exceed ``max_nodes`` (σ tiny relative to the bounding box;
+        the exact path is cheap there).
 
     References
     ----------
@@ -277,6 +336,12 @@ def gaussian_weighted_averages_grid(
     report = progress or _noop
     both = src if centres is None else np.vstack([src, ctr])
     lo, hi = both.min(axis=0), both.max(axis=0)
+    biggest = grid_nodes(both, float(s.min()), cell)
+    if biggest > max_nodes:
+        raise ValueError(
+            f"σ = {s.min():.3g} needs a grid of {biggest:,} nodes (max_nodes = {max_nodes:,}); "
+            "use the exact path for scales this small relative to the bounding box"
+        )
     c = f.shape[1]
     out = np.empty((len(s), len(ctr), c))
     # Big grids first for progress; cost ∝ σ⁻³.
@@ -286,35 +351,31 @@ def gaussian_weighted_averages_grid(
         sigma = float(s[k])
         h = cell * sigma
         origin, shape = _grid_frame(lo, hi, h)
-        size = shape[0] * shape[1] * shape[2]
-        idx, wts = _trilinear(src, origin, h, shape)
-        flat = idx.ravel()
-        chans = np.empty((c + 1, size))
-        chans[0] = np.bincount(flat, weights=wts.ravel(), minlength=size)
-        for ch in range(c):
-            chans[ch + 1] = np.bincount(
-                flat, weights=(wts * f[:, ch : ch + 1]).ravel(), minlength=size
-            )
         r = radius_factor * sigma
         rc = int(math.floor(r / h))
         g = np.arange(-rc, rc + 1) * h
         d2 = g[:, None, None] ** 2 + g[None, :, None] ** 2 + g[None, None, :] ** 2
         s2 = max(sigma**2 - h**2 / 3.0, 0.25 * sigma**2)
         kern = np.where(d2 < r * r, np.exp(-0.5 * d2 / s2), 0.0)
-        with scipy.fft.set_workers(-1):
-            conv = scipy.signal.fftconvolve(
-                chans.reshape(c + 1, *shape), kern[None], mode="same", axes=(1, 2, 3)
-            ).reshape(c + 1, size)
-        del chans
-        if centres is not None:
-            idx, wts = _trilinear(ctr, origin, h, shape)
-        den = (conv[0][idx] * wts).sum(axis=1)
+        # Circular convolution of length L ≥ n + rc never wraps data onto data (the
+        # kernel's support is [−rc, rc]), so pad only that much; the kernel sits with
+        # its centre at index 0. One channel at a time keeps memory at a few grids.
+        fft_shape = tuple(scipy.fft.next_fast_len(n + rc, real=True) for n in shape)
+        kern_hat = _even_kernel_rfftn(kern, fft_shape)
+        src_idx, src_wts = _trilinear(src, origin, h, shape)
+        ctr_idx, ctr_wts = (
+            (src_idx, src_wts) if centres is None else _trilinear(ctr, origin, h, shape)
+        )
+        flat = src_idx.ravel()
+
+        grid_args = (flat, shape, fft_shape, kern_hat, ctr_idx, ctr_wts)
+        den = _convolve_and_sample(src_wts, *grid_args)
         # FFT round-off leaves ~1e-16·max in empty space; a real denominator is at
         # least exp(-ρ²/2)·(one point's splat), many orders larger.
         floor = 1e-9 * float(kern.max())
-        with np.errstate(invalid="ignore", divide="ignore"):
-            for ch in range(c):
-                num = (conv[ch + 1][idx] * wts).sum(axis=1)
+        for ch in range(c):
+            num = _convolve_and_sample(src_wts * f[:, ch : ch + 1], *grid_args)
+            with np.errstate(invalid="ignore", divide="ignore"):
                 out[k, :, ch] = np.where(den > floor, num / den, np.nan)
         done += work[k]
         report(done / work.sum(), f"gaussian averages σ={sigma:.3g}")

@@ -23,6 +23,7 @@ from workers.geometry import (
     bounding_box_diagonal,
     gaussian_weighted_averages,
     gaussian_weighted_averages_grid,
+    grid_nodes,
     itti_normalise,
     mean_curvature,
     minmax_normalise,
@@ -34,6 +35,9 @@ from workers.saliency import Method, register
 # Relative level (to the RMS curvature) below which a centre-surround difference is
 # treated as summation round-off.
 _ROUNDOFF = 1e-10
+# Largest voxel grid of the fast path (~50 bytes a node at the peak, so ≲ 1 GB); the
+# default ε needs ≤ 8M nodes whatever the mesh.
+_MAX_GRID_NODES = 16_000_000
 
 
 class Params(BaseModel):
@@ -200,12 +204,26 @@ def centre_surround_maps(
     surround = p.surround_factor * centre
     sigmas, inverse = np.unique(np.concatenate([centre, surround]), return_inverse=True)
     use_exact = p.algorithm == "exact" or (p.algorithm == "auto" and len(v) <= p.exact_max_vertices)
-    sub = scaled(progress, 0.1, 1.0)
-    if use_exact:
-        g = gaussian_weighted_averages(v, c, sigmas, p.radius_factor, progress=sub)
-    else:
-        g = gaussian_weighted_averages_grid(
-            v, c, sigmas, p.radius_factor, cell=p.fast_cell, progress=sub
+    # Scales too small for a bounded grid (tiny epsilon_fraction) have few neighbours
+    # per vertex, so the exact sums are cheap there; the grid takes the rest.
+    on_grid = np.zeros(len(sigmas), dtype=bool)
+    if not use_exact:
+        on_grid = np.array([grid_nodes(v, s, p.fast_cell) <= _MAX_GRID_NODES for s in sigmas])
+    g = np.empty((len(sigmas), len(v)))
+    split = 0.1 + 0.9 * float((~on_grid).mean())
+    if (~on_grid).any():
+        g[~on_grid] = gaussian_weighted_averages(
+            v, c, sigmas[~on_grid], p.radius_factor, progress=scaled(progress, 0.1, split)
+        )
+    if on_grid.any():
+        g[on_grid] = gaussian_weighted_averages_grid(
+            v,
+            c,
+            sigmas[on_grid],
+            p.radius_factor,
+            cell=p.fast_cell,
+            max_nodes=_MAX_GRID_NODES,
+            progress=scaled(progress, split, 1.0),
         )
     k = len(centre)
     diff = np.abs(g[inverse[:k]] - g[inverse[k:]])
@@ -278,15 +296,46 @@ def compute(
       offset the two trilinear blurs), and interpolated back. It is a vertex-count
       weighted, Euclidean neighbourhood average exactly like the paper's; what
       changes is that every vertex position is smeared over one cell (≤ σ/2), so the
-      hard 2σ cut-off is softened. Measured against the exact path the final
-      saliency has Pearson ≥ 0.99 on the test meshes and benchmarks (see
-      ``benchmarks/lee2005.py``). Time is O(n) + a grid cost fixed by ε.
+      hard 2σ cut-off is softened and detail of the curvature field finer than a
+      cell is blurred a little more than the Gaussian alone would. Against the exact
+      path (``benchmarks/lee2005.py``): Pearson of the final saliency 0.998 (10K
+      vertices) and 0.999 (134K); of the raw maps S_i at 2,000 sampled vertices
+      ≥ 0.996 (537K) and ≥ 0.978 (1M, an irregular simplified remesh). The time is
+      O(n) plus an FFT cost fixed by ε/diagonal (≈ 1.5 s on 2 cores), so below
+      ~10–20K vertices the exact path is as fast; the exact path costs O(n²).
     - Vertices no face references are left out of every sum and get 0.
     """
     progress(0.0, "validate")
     maps = centre_surround_maps(mesh, params, scaled(progress, 0.0, 0.85))
     progress(0.85, "normalise")
-    faces = np.asarray(mesh.faces, dtype=np.int64)
+    saliency = combine_maps(maps, np.asarray(mesh.faces, dtype=np.int64), params)
+    progress(1.0, "done")
+    return saliency
+
+
+def combine_maps(
+    maps: NDArray[np.float64], faces: NDArray[np.int64], params: Params
+) -> NDArray[np.float64]:
+    """Normalise each centre-surround map, sum over scales, min–max to [0, 1].
+
+    Parameters
+    ----------
+    maps : ndarray of float64, shape (k, n_vertices)
+        From :func:`centre_surround_maps`.
+    faces : (m, 3) ndarray of int
+        The mesh's faces (their 1-rings define Itti's local maxima).
+    params : Params
+        ``normalisation`` and ``itti_threshold`` are used.
+
+    Returns
+    -------
+    (n_vertices,) ndarray of float64 in [0, 1]; 0 at unreferenced vertices.
+
+    References
+    ----------
+    .. [1] Lee et al. 2005, Sec. 3 (non-linear suppression, then the sum over scales).
+    .. [2] Bulbul et al. APGV 2010, Sec. 3.3.
+    """
     n = maps.shape[1]
     used = np.zeros(n, dtype=bool)
     used[faces.ravel()] = True
@@ -303,7 +352,6 @@ def compute(
         normalised = list(maps)
     saliency = np.zeros(n)
     saliency[used] = minmax_normalise(np.sum(normalised, axis=0))
-    progress(1.0, "done")
     return saliency
 
 

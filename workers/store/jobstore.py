@@ -85,6 +85,13 @@ class JobStore:
         self._pid = -1
         self._lock = threading.Lock()
         self._write_lock = threading.Lock()
+        # A lock some other thread held at fork() time stays locked forever in the
+        # child (the consumer forks replacement workers while its reaper thread runs).
+        os.register_at_fork(after_in_child=self._reset_locks)
+
+    def _reset_locks(self) -> None:
+        self._lock = threading.Lock()
+        self._write_lock = threading.Lock()
 
     # plumbing ------------------------------------------------------------------------
     @property

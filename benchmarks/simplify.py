@@ -1,0 +1,213 @@
+"""Speed and quality of the simplifiers, side by side in one run.
+
+Speed: ``qem`` (fast-simplification, the peer), ``saliency_weighted``,
+``blended`` and ``preserve`` (and pymeshlab's quality-weighted quadric edge
+collapse when pymeshlab is importable; it is never a dependency) to 10 % of the
+faces, median of ``--repeats`` runs, on real meshes and on igea subdivided to
+~1M faces (midpoint subdivision once, 1.07M) and ~4M faces (twice, 4.3M). The
+subdivided meshes' saliency is igea's Lee 2005 map carried to each new vertex
+from its nearest original vertex (saliency time is not part of any timing).
+Also a 4-level LOD chain (50/20/10/5 %) against its finest level alone.
+
+Targets: ``saliency_weighted`` ≤ 1.5× fast-simplification at 1M faces; a
+4-level chain ≤ 1.5× its finest level alone.
+
+Quality at 5 % and 1 % of the faces: symmetric Hausdorff mean (Metro-style,
+one sample per face plus the vertices, normalised by the bounding-box
+diagonal) and the salient-region error (mean distance from the original's
+top-20 % salient region to the LOD), with saliency from
+``workers.saliency.get("lee2005")``. Targets: salient-region error ≥ 30 % below
+``qem``'s, global mean ≤ 1.1× ``qem``'s.
+
+Inputs are read from ../shared/data and never copied into the repository.
+
+Usage: ``.venv/bin/python benchmarks/simplify.py [--repeats 3] [--no-4m] [--quick]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from workers.mesh.repair import prepare_surface  # noqa: E402
+from workers.metrics import error_report  # noqa: E402
+from workers.progress import null_progress  # noqa: E402
+from workers.saliency import get as get_method  # noqa: E402
+from workers.simplify import get  # noqa: E402
+from workers.simplify.lod import lod_chain  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data" / "common-3d-test-models" / "data"
+MESHES = {
+    "horse": DATA / "horse.ply",
+    "nefertiti": DATA / "nefertiti.obj",
+    "igea": DATA / "igea_triangulated_from_tristrips.ply",
+}
+NAMES = ["qem", "saliency_weighted", "blended", "preserve"]
+
+
+def load(path: Path) -> trimesh.Trimesh:
+    return prepare_surface(trimesh.load(path, process=False, force="mesh")).mesh
+
+
+def saliency_of(mesh: trimesh.Trimesh) -> np.ndarray:
+    method = get_method("lee2005")
+    return method.compute(mesh, method.params(), null_progress)
+
+
+def timed(fn, repeats: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
+
+
+def pymeshlab_simplify(mesh, saliency, target):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=mesh.vertices, face_matrix=mesh.faces,
+                               v_scalar_array=saliency))  # fmt: skip
+    ms.meshing_decimation_quadric_edge_collapse(
+        targetfacenum=int(target), qualityweight=True, preservetopology=True,
+        preserveboundary=True,
+    )  # fmt: skip
+    return ms.current_mesh().face_number()
+
+
+def speed(label, mesh, sal, repeats, peer_pml):
+    target = len(mesh.faces) // 10
+    row = {"mesh": label, "faces": len(mesh.faces)}
+    for name in NAMES:
+        s = get(name)
+        row[name], lod = timed(
+            lambda s=s: s.simplify(mesh, sal, target, s.params(), null_progress), repeats
+        )  # noqa: E501
+        row[name + "_faces"] = len(lod.faces)
+    if peer_pml:
+        row["pymeshlab"], _ = timed(lambda: pymeshlab_simplify(mesh, sal, target), 1)
+    return row
+
+
+def chain_speed(label, mesh, sal, repeats):
+    F = len(mesh.faces)
+    targets = [F // 2, F // 5, F // 10, F // 20]
+    out = {"mesh": label}
+    for name in ("qem", "saliency_weighted"):
+        s = get(name)
+        t_fine, _ = timed(
+            lambda s=s: s.simplify(mesh, sal, targets[0], s.params(), null_progress), repeats
+        )  # noqa: E501
+        t_chain, _ = timed(lambda s=s: lod_chain(mesh, sal, targets, s, s.params()), repeats)
+        out[name] = (t_fine, t_chain)
+    return out
+
+
+def quality(label, mesh, sal):
+    rows = []
+    for ratio in (0.05, 0.01):
+        target = int(len(mesh.faces) * ratio)
+        for name in NAMES:
+            s = get(name)
+            lod = s.simplify(mesh, sal, target, s.params(), null_progress)
+            out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
+            rep = error_report(mesh, sal, out)
+            rows.append({
+                "mesh": label, "ratio": ratio, "name": name, "faces": rep["faces"],
+                "mean": rep["hausdorff"]["mean"], "max": rep["hausdorff"]["max"],
+                "region": rep["salient_region"]["mean"],
+            })  # fmt: skip
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-4m", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="speed on igea and 1M only")
+    args = ap.parse_args()
+    try:
+        import pymeshlab  # noqa: F401
+
+        peer_pml = True
+    except ImportError:
+        peer_pml = False
+
+    # warm the JIT caches
+    warm = trimesh.creation.icosphere(3)
+    for name in NAMES:
+        get(name).simplify(warm, np.linspace(0, 1, len(warm.vertices)), 200, None, null_progress)
+    error_report(warm, np.linspace(0, 1, len(warm.vertices)), warm)
+
+    meshes, sal = {}, {}
+    for label, path in MESHES.items():
+        meshes[label] = load(path)
+        t = time.perf_counter()
+        sal[label] = saliency_of(meshes[label])
+        print(f"{label}: {len(meshes[label].faces)} faces, lee2005 {time.perf_counter() - t:.1f} s")
+    big = {"igea-1M": meshes["igea"].subdivide()}
+    if not args.no_4m:
+        big["igea-4M"] = big["igea-1M"].subdivide()
+    tree = cKDTree(meshes["igea"].vertices)
+    for label, m in big.items():
+        meshes[label] = m
+        sal[label] = sal["igea"][tree.query(m.vertices)[1]]
+
+    print("\n## Speed to 10% of faces (median of", args.repeats, "runs, seconds)\n")
+    head = "| mesh | faces | qem | saliency_weighted | blended | preserve | sw / qem |"
+    if peer_pml:
+        head += " pymeshlab (1 run) |"
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    labels = ["igea", "igea-1M", "igea-4M"] if args.quick else list(meshes)
+    for label in labels:
+        if label not in meshes:
+            continue
+        reps = 1 if label == "igea-4M" else args.repeats
+        r = speed(label, meshes[label], sal[label], reps, peer_pml)
+        line = (f"| {label} | {r['faces']} | {r['qem']:.3f} | {r['saliency_weighted']:.3f} | "
+                f"{r['blended']:.3f} | {r['preserve']:.3f} | "
+                f"{r['saliency_weighted'] / r['qem']:.2f}× |")  # fmt: skip
+        if peer_pml:
+            line += f" {r['pymeshlab']:.2f} |"
+        print(line, flush=True)
+
+    print("\n## 4-level LOD chain (50/20/10/5 %) vs its finest level alone (seconds)\n")
+    print("| mesh | simplifier | finest alone | chain | ratio |")
+    print("|---|---|---|---|---|")
+    for label in ("igea", "igea-1M"):
+        c = chain_speed(label, meshes[label], sal[label], args.repeats)
+        for name in ("qem", "saliency_weighted"):
+            fine, ch = c[name]
+            print(f"| {label} | {name} | {fine:.3f} | {ch:.3f} | {ch / fine:.2f}× |", flush=True)
+
+    if args.quick:
+        return
+    print("\n## Quality (normalised by the bounding-box diagonal; ×1e-4)\n")
+    print("| mesh | faces | simplifier | Hausdorff mean | vs qem | salient-region mean | vs qem "
+          "| Hausdorff max |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for label in MESHES:
+        rows = quality(label, meshes[label], sal[label])
+        base = {(r["ratio"]): r for r in rows if r["name"] == "qem"}
+        for r in rows:
+            b = base[r["ratio"]]
+            print(f"| {label} | {r['faces']} ({r['ratio']:.0%}) | {r['name']} | "
+                  f"{r['mean'] * 1e4:.3f} | {r['mean'] / b['mean']:.2f}× | "
+                  f"{r['region'] * 1e4:.3f} | {r['region'] / b['region']:.2f}× | "
+                  f"{r['max'] * 1e4:.1f} |", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -37,6 +37,9 @@ log = logging.getLogger("salience.service")
 
 Owner = Annotated[str | None, Depends(authenticate)]
 
+# Above this, the truncation check (which may count lines) leaves the event loop.
+_INLINE_CHECK_BYTES = 32 * 1024 * 1024
+
 _ERRORS = {s: {"model": ErrorResponse} for s in (401, 404, 413, 415, 422)}
 
 
@@ -133,13 +136,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 raise ApiError(422, "invalid_spec", str(exc),
                                field=f"spec.{exc.field}" if exc.field else "spec") from None
             try:
-                await run_in_threadpool(formats.check_complete, temp, f.format)
+                if f.size > _INLINE_CHECK_BYTES:
+                    await run_in_threadpool(formats.check_complete, temp, f.format)
+                else:
+                    formats.check_complete(temp, f.format)
             except formats.MalformedUpload as exc:
                 raise ApiError(422, "malformed_mesh", str(exc), field="file") from None
-            path = await run_in_threadpool(ctx.blobs.adopt_upload, temp, f.sha256, f.format)
+            path = ctx.blobs.adopt_upload(temp, f.sha256, f.format)
         finally:
             temp.unlink(missing_ok=True)
-        rec = await run_in_threadpool(_submit, ctx, owner, f, path, spec)
+        # Run on the event loop, not in the thread pool: these are a few quick SQLite or
+        # PostgreSQL statements, and a pool thread would wait for the GIL behind every
+        # concurrent upload being parsed (p95 ~160 ms instead of ~8 ms at 20 × 5 MB;
+        # benchmarks/service_overhead.py).
+        rec = _submit(ctx, owner, f, path, spec)
         job = job_from_record(rec)
         response.headers["Location"] = job.url
         # What the server spent after the last byte arrived (benchmarks/service_overhead.py).

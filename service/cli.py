@@ -106,7 +106,8 @@ def cmd_serve(args) -> int:
 
     def start_worker():
         cmd = [sys.executable, "-m", "service.cli", "worker", "--workers", str(args.workers)]
-        worker[:] = [subprocess.Popen(cmd)]
+        # Its own process group, so that a stuck pool can be killed whole below.
+        worker[:] = [subprocess.Popen(cmd, process_group=0)]
 
     def supervise():
         while not stop.wait(1.0):
@@ -117,6 +118,12 @@ def cmd_serve(args) -> int:
     if args.workers > 0:
         start_worker()
         threading.Thread(target=supervise, daemon=True).start()
+    def _terminate(signum, _frame):
+        raise SystemExit(128 + signum)
+
+    # uvicorn re-raises the signal that stopped it once it has shut down; with this
+    # handler in place that becomes SystemExit here, so the worker pool is stopped too.
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         uvicorn.run("service.app:create_app", factory=True, host=args.host, port=args.port,
                     log_level=args.log_level)
@@ -127,7 +134,8 @@ def cmd_serve(args) -> int:
             try:
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
-                p.kill()
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
     return 0
 
 

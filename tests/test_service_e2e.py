@@ -249,3 +249,20 @@ def test_report_records_spec_and_stats(embedded):
     assert report["stats"]["input_vertices"] == 162
     assert report["spec"]["color_by"] == "lee2005"
     assert set(report["timings_s"]) >= {"load", "repair", "lee2005"}
+
+
+def test_stopping_serve_stops_its_workers(tmp_path):
+    server = start_embedded(tmp_path / "data", workers=1)
+    try:
+        job = server.wait(server.submit(encode(sphere(1), "obj"), "s.obj", {}).json()["id"])
+        worker_pid = _worker_pid(server, job["id"])
+    finally:
+        server.close()  # SIGTERM to `salience serve`, as a process manager would send
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker_pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"worker process {worker_pid} outlived `salience serve`")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import signal
 import threading
 import time
 from contextlib import nullcontext
@@ -54,6 +55,7 @@ class Queue:
                 settings.queue_name, filename=str(settings.queue_path), results=False, timeout=30
             )
         self.task = self.huey.task(name=TASK_NAME)(_run_job_task)
+        self.huey.on_startup()(_worker_started)
         self._enqueue_lock = threading.Lock() if not settings.redis_url else nullcontext()
         if not settings.redis_url:  # see JobStore: locks must not cross fork() held
             os.register_at_fork(after_in_child=self._reset_lock)
@@ -101,6 +103,14 @@ def _context() -> Context:
     if _worker_context is None:
         _worker_context = make_context()
     return _worker_context
+
+
+def _worker_started() -> None:
+    # A worker process must not outlive its consumer (nothing would restart or stop
+    # it); a job it was running is recovered by the lease reaper like any lost job.
+    from workers.runner import die_with_parent
+
+    die_with_parent(signal.SIGKILL)
 
 
 def _run_job_task(job_id: str) -> None:

@@ -31,9 +31,10 @@ _PR_SET_PDEATHSIG = 1
 _PROGRESS_WRITE_INTERVAL_S = 0.25
 
 
-def _die_with_parent() -> None:
+def die_with_parent(sig: int = signal.SIGKILL) -> None:
+    """Ask the kernel to send ``sig`` to this process when its parent dies (Linux)."""
     try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, int(sig))
     except OSError:  # not Linux: the supervisor's kill on exit still covers normal paths
         pass
 
@@ -74,7 +75,7 @@ def _fork_child(input_path: str, input_format: str, spec: dict, out_dir: str):
             recv.close()
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            _die_with_parent()
+            die_with_parent()
             _child(send, input_path, input_format, spec, out_dir)
         except BaseException:
             code = 1

@@ -2,7 +2,8 @@
 
 1. The same ~100K-face mesh through ``salience run``'s pipeline (in-process, warm) and
    through the HTTP service with one worker (upload → queue → worker → succeeded, seen
-   by a client polling every 10 ms). Target: service ≤ 1.05 × run + 50 ms.
+   by a client long-polling ``GET /v1/jobs/{id}?wait=60``;
+   the two are alternated so both see the same machine load). Target: service ≤ 1.05 × run + 50 ms.
 2. ``POST /v1/jobs`` under 20 concurrent 5 MB uploads (API only, no workers, so the
    machine's two cores are not busy computing). Reports the client-side latency and the
    server's own time after the last upload byte arrived (``Server-Timing``), whose p95
@@ -88,6 +89,7 @@ def _pct(values, q):
 
 
 def bench_overhead(mesh_path: Path, repeats: int) -> dict:
+    """Alternate in-process runs and service jobs, so both see the same machine load."""
     from service import formats
     from workers.pipeline import run_pipeline
     from workers.spec import resolve_spec
@@ -95,34 +97,34 @@ def bench_overhead(mesh_path: Path, repeats: int) -> dict:
     data = mesh_path.read_bytes()
     fmt = formats.detect_format(mesh_path.name, data[:4096])
     spec = resolve_spec({"methods": ["lee2005"], "cache": False})
+    cli, service, inside = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        run_pipeline(mesh_path, fmt, spec, tmp / "warm")  # imports, caches
-        cli = []
-        for i in range(repeats):
-            t0 = time.perf_counter()
-            run_pipeline(mesh_path, fmt, spec, tmp / f"cli{i}")
-            cli.append(time.perf_counter() - t0)
         svc = Service(tmp / "svc", workers=1)
+        client = httpx.Client(base_url=svc.base, timeout=120)
+
+        def one_job() -> float:
+            t0 = time.perf_counter()
+            r = client.post("/v1/jobs", files={"file": (mesh_path.name, data)},
+                            data={"spec": json.dumps({"cache": False})})
+            job_id = r.json()["id"]
+            while True:  # a long poll: one request that answers when the job ends
+                job = client.get(f"/v1/jobs/{job_id}", params={"wait": 60}).json()
+                if job["status"] not in ("queued", "running"):
+                    break
+            assert job["status"] == "succeeded", job
+            inside.append(sum(job["timings"].values()))
+            return time.perf_counter() - t0
+
         try:
-            client = httpx.Client(base_url=svc.base, timeout=120)
-            timings = []
-            for i in range(repeats + 1):
+            run_pipeline(mesh_path, fmt, spec, tmp / "warm")  # imports, caches
+            one_job()  # warms the worker
+            inside.clear()
+            for i in range(repeats):
                 t0 = time.perf_counter()
-                r = client.post(
-                    "/v1/jobs",
-                    files={"file": (mesh_path.name, data)},
-                    data={"spec": json.dumps({"cache": False})},
-                )
-                job_id = r.json()["id"]
-                while True:
-                    job = client.get(f"/v1/jobs/{job_id}").json()
-                    if job["status"] not in ("queued", "running"):
-                        break
-                    time.sleep(0.01)
-                assert job["status"] == "succeeded", job
-                if i:  # the first job warms the worker
-                    timings.append(time.perf_counter() - t0)
+                run_pipeline(mesh_path, fmt, spec, tmp / f"cli{i}")
+                cli.append(time.perf_counter() - t0)
+                service.append(one_job())
         finally:
             svc.close()
     faces = None
@@ -132,12 +134,8 @@ def bench_overhead(mesh_path: Path, repeats: int) -> dict:
         faces = len(trimesh.load(mesh_path, process=False).faces)
     except Exception:
         pass
-    return {
-        "cli": statistics.median(cli),
-        "service": statistics.median(timings),
-        "faces": faces,
-        "mb": len(data) / 2**20,
-    }
+    return {"cli": statistics.median(cli), "service": statistics.median(service),
+            "inside": statistics.median(inside), "faces": faces, "mb": len(data) / 2**20}
 
 
 async def _burst(base: str, payloads: list[bytes]) -> tuple[list[float], list[float]]:
@@ -190,7 +188,7 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--mesh", type=Path, default=DEFAULT_MESH)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
 
     o = bench_overhead(args.mesh, args.repeats)

@@ -3,6 +3,7 @@ it never runs a saliency method itself."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import time
@@ -36,6 +37,8 @@ from workers.spec import JobSpec, SpecError, resolve_spec
 log = logging.getLogger("salience.service")
 
 Owner = Annotated[str | None, Depends(authenticate)]
+
+_LONG_POLL_S = 0.02
 
 # Above this, the truncation check (which may count lines) leaves the event loop.
 _INLINE_CHECK_BYTES = 32 * 1024 * 1024
@@ -173,9 +176,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        offset=offset, next=nxt)
 
     @app.get("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"], responses=_ERRORS)
-    def get_job(job_id: str, owner: Owner):
+    async def get_job(job_id: str, owner: Owner,
+                      wait: Annotated[float, Query(
+                          ge=0, le=60, description="Long poll: wait up to this many seconds "
+                          "for the job to finish before answering (0: answer now).")] = 0):
         """Status, progress, timings, statistics, error and artifacts of one job."""
-        return job_from_record(_job_or_404(job_id, owner))
+        rec = _job_or_404(job_id, owner)
+        deadline = time.monotonic() + wait
+        # A long poll checks one indexed column every 20 ms: far cheaper for the machine
+        # than clients re-fetching the whole record (which competes with the workers).
+        while rec["status"] in ("queued", "running") and time.monotonic() < deadline:
+            await asyncio.sleep(min(_LONG_POLL_S, max(deadline - time.monotonic(), 0)))
+            if ctx.store.status(job_id) not in ("queued", "running"):
+                rec = _job_or_404(job_id, owner)
+                break
+        else:
+            if wait:
+                rec = _job_or_404(job_id, owner)
+        return job_from_record(rec)
 
     @app.delete("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"], responses=_ERRORS)
     def delete_job(job_id: str, owner: Owner):

@@ -207,8 +207,8 @@ def cmd_submit(args) -> int:
         bar = _Bar(not args.quiet)
         while job["status"] in ("queued", "running"):
             bar(job["progress"]["fraction"], job["progress"]["stage"] or job["status"])
-            time.sleep(0.25)
-            job = client.get(f"/v1/jobs/{job['id']}").json()
+            # Long poll: answers at once when the job ends, else after 0.5 s with progress.
+            job = client.get(f"/v1/jobs/{job['id']}", params={"wait": 0.5}).json()
         bar(job["progress"]["fraction"], job["status"])
         bar.close()
         if job["status"] != "succeeded":

@@ -266,3 +266,30 @@ def test_stopping_serve_stops_its_workers(tmp_path):
             return
         time.sleep(0.1)
     raise AssertionError(f"worker process {worker_pid} outlived `salience serve`")
+
+
+def test_long_poll_answers_when_the_job_ends(embedded):
+    job = embedded.submit(encode(bumpy_sphere(4), "obj"), "lp.obj", {"cache": False}).json()
+    t0 = time.monotonic()
+    done = embedded.http.get(f"/v1/jobs/{job['id']}", params={"wait": 30}).json()
+    assert done["status"] == "succeeded", done
+    assert time.monotonic() - t0 < 25  # returned on completion, not at the deadline
+    t0 = time.monotonic()
+    again = embedded.http.get(f"/v1/jobs/{job['id']}", params={"wait": 30}).json()
+    assert again["status"] == "succeeded" and time.monotonic() - t0 < 1
+    r = embedded.http.get(f"/v1/jobs/{job['id']}", params={"wait": 61})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "query.wait"
+
+
+def test_submit_cli_waits_with_progress_and_downloads(embedded, tmp_path):
+    import subprocess
+    import sys
+
+    mesh = tmp_path / "m.obj"
+    mesh.write_bytes(encode(sphere(2), "obj"))
+    r = subprocess.run([sys.executable, "-m", "service.cli", "submit", str(mesh), "--server",
+                        embedded.base, "-m", "lee2005", "--wait", "-o", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["status"] == "succeeded"
+    assert (tmp_path / "out" / "saliency.glb").stat().st_size > 0

@@ -157,6 +157,24 @@ def run_pipeline(
     return PipelineResult(stats=stats, timings=timer.timings, artifacts=artifacts)
 
 
+def warm_up() -> None:
+    """Run a small job once so that the modules and caches a job needs are loaded.
+
+    Worker processes fork a child per job; a child inherits what its parent has
+    already imported and initialised, and pays again for everything else on every
+    job (lazy imports, FFT plans): ~10% of a 100K-face lee2005 job when cold.
+    """
+    import tempfile
+
+    from workers.spec import resolve_spec
+
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "warm.ply"
+        mesh.export(path)
+        run_pipeline(path, "ply", resolve_spec({}), Path(tmp) / "out")
+
+
 def lod_targets(spec: ResolvedSpec, surface_faces: int) -> list[int]:
     """Face counts of the requested levels (ratios are of the welded surface's faces)."""
     targets = []

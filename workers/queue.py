@@ -7,7 +7,7 @@ delivered twice, or late, is harmless.
 
 from __future__ import annotations
 
-import importlib
+import gc
 import logging
 import os
 import signal
@@ -160,10 +160,14 @@ def run_consumer(settings: Settings, processes: int) -> None:
     """Run ``processes`` worker processes until SIGINT/SIGTERM, plus the lease reaper."""
     global _worker_context
     # Import the heavy modules once here so forked workers start warm.
-    importlib.import_module("workers.pipeline")
-    from workers.saliency import methods
+    from workers.pipeline import warm_up
 
-    methods()
+    try:
+        warm_up()  # forked workers and their job children start warm
+    except Exception:
+        log.exception("warm-up job failed; workers will start cold")
+    gc.collect()
+    gc.freeze()  # keep the inherited heap out of the children's collections (runner.py)
     ctx = make_context(settings)
     _worker_context = ctx
     consumer = Consumer(
@@ -171,9 +175,11 @@ def run_consumer(settings: Settings, processes: int) -> None:
         workers=processes,
         worker_type="process",
         periodic=False,
-        initial_delay=0.05,
+        # Redis blocks on the queue; SQLite is polled, and an idle worker's poll interval
+        # is the pick-up latency of the next job (a poll is one indexed SELECT).
+        initial_delay=0.02,
         backoff=1.2,
-        max_delay=0.25,
+        max_delay=0.025,
         health_check_interval=1,
     )
     ctx.store.dispose()  # no pooled connections cross the fork into the workers

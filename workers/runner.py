@@ -11,6 +11,7 @@ death signal) and the reaper in the consumer re-queues the job once the lease la
 from __future__ import annotations
 
 import ctypes
+import gc
 import logging
 import multiprocessing
 import os
@@ -68,6 +69,10 @@ def _child(conn, input_path: str, input_format: str, spec: dict, out_dir: str) -
 
 def _fork_child(input_path: str, input_format: str, spec: dict, out_dir: str):
     recv, send = multiprocessing.Pipe(duplex=False)
+    # Without this the child's garbage collector walks every inherited object and
+    # copy-on-write duplicates the pages they live on: 5-8% slower jobs (measured on
+    # a 100K-face lee2005 job, benchmarks/service_overhead.py).
+    gc.freeze()
     pid = os.fork()
     if pid == 0:  # child
         code = 0
@@ -81,6 +86,7 @@ def _fork_child(input_path: str, input_format: str, spec: dict, out_dir: str):
             code = 1
         finally:
             os._exit(code)
+    gc.unfreeze()
     send.close()
     return pid, recv
 

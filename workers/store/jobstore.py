@@ -193,6 +193,10 @@ class JobStore:
             row = conn.execute(q).mappings().first()
         return dict(row) if row else None
 
+    def status(self, job_id: str) -> str | None:
+        with self.engine.connect() as conn:
+            return conn.execute(sa.select(jobs.c.status).where(jobs.c.id == job_id)).scalar()
+
     def list(
         self, owner: str | None, limit: int, offset: int, status: str | None = None
     ) -> tuple[list[dict[str, Any]], int]:

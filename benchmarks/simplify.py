@@ -7,7 +7,8 @@ faces, median of ``--repeats`` runs, on real meshes and on igea subdivided to
 ~1M faces (midpoint subdivision once, 1.07M) and ~4M faces (twice, 4.3M). The
 subdivided meshes' saliency is igea's Lee 2005 map carried to each new vertex
 from its nearest original vertex (saliency time is not part of any timing).
-Also a 4-level LOD chain (50/20/10/5 %) against its finest level alone.
+Also 4-level LOD chains (50/20/10/5 % and 10/5/2/1 %) against their finest
+level alone.
 
 Targets: ``saliency_weighted`` ≤ 1.5× fast-simplification at 1M faces; a
 4-level chain ≤ 1.5× its finest level alone.
@@ -100,9 +101,9 @@ def speed(label, mesh, sal, repeats, peer_pml):
     return row
 
 
-def chain_speed(label, mesh, sal, repeats):
+def chain_speed(label, mesh, sal, repeats, fractions):
     F = len(mesh.faces)
-    targets = [F // 2, F // 5, F // 10, F // 20]
+    targets = [int(F * f) for f in fractions]
     out = {"mesh": label}
     for name in ("qem", "saliency_weighted"):
         s = get(name)
@@ -183,14 +184,17 @@ def main() -> None:
             line += f" {r['pymeshlab']:.2f} |"
         print(line, flush=True)
 
-    print("\n## 4-level LOD chain (50/20/10/5 %) vs its finest level alone (seconds)\n")
-    print("| mesh | simplifier | finest alone | chain | ratio |")
-    print("|---|---|---|---|---|")
-    for label in ("igea", "igea-1M"):
-        c = chain_speed(label, meshes[label], sal[label], args.repeats)
-        for name in ("qem", "saliency_weighted"):
-            fine, ch = c[name]
-            print(f"| {label} | {name} | {fine:.3f} | {ch:.3f} | {ch / fine:.2f}× |", flush=True)
+    print("\n## 4-level LOD chain vs its finest level alone (seconds)\n")
+    print("| mesh | levels | simplifier | finest alone | chain | ratio |")
+    print("|---|---|---|---|---|---|")
+    for fractions in ((0.5, 0.2, 0.1, 0.05), (0.1, 0.05, 0.02, 0.01)):
+        levels = "/".join(f"{f:.0%}" for f in fractions)
+        for label in ("igea", "igea-1M"):
+            c = chain_speed(label, meshes[label], sal[label], args.repeats, fractions)
+            for name in ("qem", "saliency_weighted"):
+                fine, ch = c[name]
+                print(f"| {label} | {levels} | {name} | {fine:.3f} | {ch:.3f} | "
+                      f"{ch / fine:.2f}× |", flush=True)  # fmt: skip
 
     if args.quick:
         return

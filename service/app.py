@@ -11,10 +11,10 @@ import uuid
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request, Response
-from fastapi.responses import FileResponse, PlainTextResponse, RedirectResponse
+from fastapi.responses import FileResponse, PlainTextResponse
 from starlette.concurrency import run_in_threadpool
 
-from service import errors, formats, upload
+from service import demo, errors, formats, upload
 from service.auth import authenticate
 from service.errors import ApiError
 from service.metrics import render_metrics
@@ -65,9 +65,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise ApiError(404, "job_not_found", f"no job with id {job_id!r}")
         return rec
 
-    @app.get("/", include_in_schema=False)
-    def index():
-        return RedirectResponse("/docs")
+    demo.install(app)  # the browser demo at /, its static files and /v1/colormaps
 
     @app.get("/healthz", response_model=Health, tags=["operations"])
     def healthz():

@@ -293,3 +293,26 @@ def test_submit_cli_waits_with_progress_and_downloads(embedded, tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["status"] == "succeeded"
     assert (tmp_path / "out" / "saliency.glb").stat().st_size > 0
+
+
+def test_lods_over_http(embedded, tmp_path):
+    from tests.gltf_validator import assert_all_valid
+
+    spec = {"cache": False, "lods": [0.25, {"faces": 300}],
+            "simplifier": {"name": "saliency_weighted"}}
+    job = embedded.wait(embedded.submit(encode(bumpy_sphere(4), "obj"), "lod.obj",
+                                        spec).json()["id"], timeout=300)
+    assert job["status"] == "succeeded", job
+    names = {a["name"] for a in job["artifacts"]}
+    assert {"lod1.glb", "lod2.glb", "lods.glb"} <= names
+    levels = job["stats"]["lods"]
+    assert [lv["level"] for lv in levels] == [1, 2]
+    assert {"simplify", "lod_export"} <= set(job["timings"])
+    paths = []
+    for name in ("lod1.glb", "lod2.glb", "lods.glb"):
+        path = tmp_path / name
+        path.write_bytes(embedded.http.get(f"/v1/jobs/{job['id']}/artifacts/{name}").content)
+        paths.append(path)
+    assert_all_valid(paths)
+    simplifiers = embedded.http.get("/v1/simplifiers").json()["simplifiers"]
+    assert {"qem", "saliency_weighted"} <= {s["name"] for s in simplifiers}

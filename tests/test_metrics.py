@@ -1,0 +1,67 @@
+"""Metro-style distances and the error report against analytic cases."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import trimesh
+
+from workers.metrics import SurfaceDistance, error_report, hausdorff, sample_surface
+
+# Inradius of the icosahedron with unit circumradius.
+INRADIUS = 0.7946544722917661
+
+
+def test_point_to_surface_distance_is_exact():
+    sphere = trimesh.creation.icosphere(4)
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(500, 3)) * 2
+    d = SurfaceDistance(sphere)(pts)
+    brute = np.array(
+        [
+            np.min(
+                np.linalg.norm(
+                    trimesh.triangles.closest_point(
+                        sphere.triangles, np.repeat(p[None], len(sphere.faces), 0)
+                    )
+                    - p,
+                    axis=1,
+                )
+            )
+            for p in pts[:40]
+        ]
+    )
+    assert np.allclose(d[:40], brute, atol=1e-12)
+    assert np.allclose(d, np.abs(np.linalg.norm(pts, axis=1) - 1), atol=2e-3)
+
+
+def test_icosahedron_inscribed_in_sphere_has_known_distances():
+    ico = trimesh.creation.icosphere(0)
+    sphere = trimesh.creation.icosphere(6)  # within 5e-5 of the unit sphere
+    h = hausdorff(ico, sphere, samples=20000, normalise_by=1.0)
+    # Max: at the face centres, 1 − inradius; both directions agree.
+    assert abs(h["a_to_b"]["max"] - (1 - INRADIUS)) < 2e-3
+    assert abs(h["symmetric"]["max"] - (1 - INRADIUS)) < 2e-3
+    # Mean over the icosahedron of 1 − |p| (area-uniform), by direct integration.
+    pts, _, _ = sample_surface(ico, 400000, seed=5)
+    expected = np.mean(1 - np.linalg.norm(pts, axis=1))
+    assert abs(h["a_to_b"]["mean"] - expected) < 2e-3
+    assert h["symmetric"]["rms"] >= h["symmetric"]["mean"]
+    same = hausdorff(sphere, sphere, samples=2000)
+    assert same["symmetric"]["max"] < 1e-12
+
+
+def test_error_report_is_json_and_normalised():
+    sphere = trimesh.creation.icosphere(4, radius=10.0)
+    coarse = trimesh.creation.icosphere(2, radius=10.0)
+    sal = (sphere.vertices[:, 2] > 0).astype(float)
+    rep = error_report(sphere, sal, coarse)
+    json.dumps(rep)
+    assert rep["faces"] == len(coarse.faces) and rep["original_faces"] == len(sphere.faces)
+    assert abs(rep["diagonal"] - 20 * np.sqrt(3)) < 1e-9
+    h = rep["hausdorff"]
+    assert 0 < h["mean"] <= h["rms"] <= h["max"] < 0.05
+    region = rep["salient_region"]
+    assert region["samples"] > 0 and region["mean"] > 0
+    assert error_report(sphere, None, coarse)["salient_region"] is None

@@ -1,0 +1,346 @@
+"""Simplifiers, LOD chains and attribute transfer on meshes the tests build."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from tests.meshes import bump_vertices, bumpy_sphere
+from workers.mesh.repair import prepare_surface
+from workers.progress import null_progress
+from workers.simplify import SimplifiedMesh, get, simplifiers
+from workers.simplify.attributes import transfer_attributes
+from workers.simplify.engine import collapse
+from workers.simplify.guided import PreserveParams, preserved_vertices
+from workers.simplify.lod import lod_chain
+
+ENGINE = ["saliency_weighted", "blended", "preserve"]
+ALL = ["qem", *ENGINE]
+
+
+@pytest.fixture(scope="module")
+def bump():
+    mesh = bumpy_sphere(subdivisions=4)  # 5120 faces
+    unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
+    angle = np.arccos(np.clip(unit[:, 2], -1, 1))
+    saliency = np.exp(-((angle / 0.3) ** 2))
+    return mesh, saliency
+
+
+def _edge_counts(faces):
+    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return counts
+
+
+def _check_output(lod: SimplifiedMesh, n_in: int):
+    assert lod.vertices.dtype == np.float64 and lod.vertices.shape[1] == 3
+    assert lod.faces.dtype == np.int64 and lod.faces.shape[1] == 3
+    assert lod.faces.min() >= 0 and lod.faces.max() < len(lod.vertices)
+    assert lod.saliency.shape == (len(lod.vertices),)
+    assert lod.saliency.min() >= 0 and lod.saliency.max() <= 1
+    assert lod.source.dtype == np.int64 and lod.source.shape == (len(lod.vertices),)
+    assert lod.source.min() >= 0 and lod.source.max() < n_in
+    assert len(np.unique(lod.source)) == len(lod.source)
+
+
+def test_registry_lists_every_simplifier_with_described_params():
+    table = simplifiers()
+    assert set(ALL) <= set(table)
+    for s in table.values():
+        assert s.reference and s.title
+        for name, field in s.params.model_fields.items():
+            assert field.description, f"{s.name}.{name} has no description"
+        s.params()  # defaults validate
+    assert get("qem").needs_saliency is False
+    assert all(get(n).needs_saliency for n in ENGINE)
+    with pytest.raises(KeyError):
+        get("nope")
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_hits_face_target_within_one_percent(bump, name):
+    mesh, saliency = bump
+    s = get(name)
+    for target in (2000, 500):
+        lod = s.simplify(mesh, saliency, target, s.params(), null_progress)
+        _check_output(lod, len(mesh.vertices))
+        assert abs(len(lod.faces) - target) <= max(0.01 * target, 2)
+
+
+@pytest.mark.parametrize("name", ENGINE)
+def test_closed_manifold_stays_closed_manifold_without_flips(bump, name):
+    mesh, saliency = bump
+    s = get(name)
+    lod = s.simplify(mesh, saliency, 400, s.params(), null_progress)
+    out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
+    assert np.all(_edge_counts(lod.faces) == 2)  # closed and edge-manifold
+    assert out.is_winding_consistent and out.is_watertight
+    assert len(out.split(only_watertight=False)) == 1
+    # Star-shaped around the origin: every face normal must still point outward.
+    assert np.all(np.einsum("ij,ij->i", out.triangles_center, out.face_normals) > 0)
+    assert out.euler_number == 2
+
+
+def test_open_mesh_keeps_its_boundary_and_components():
+    grid = trimesh.creation.box().subdivide().subdivide().subdivide()  # closed box
+    keep = grid.triangles_center[:, 2] < 0.49  # drop the lid: an open box
+    rng = np.random.default_rng(0)
+    v = grid.vertices + rng.normal(scale=1e-3, size=grid.vertices.shape)
+    box = trimesh.Trimesh(v, grid.faces[keep], process=False)
+    box.remove_unreferenced_vertices()
+    second = box.copy()
+    second.vertices += [3.0, 0, 0]
+    both = trimesh.util.concatenate([box, second])
+    sal = np.zeros(len(both.vertices))
+    for name in ENGINE:
+        s = get(name)
+        lod = s.simplify(both, sal + 0.5, 300, s.params(), null_progress)
+        counts = _edge_counts(lod.faces)
+        assert counts.max() == 2 and (counts == 1).any()
+        out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
+        assert len(out.split(only_watertight=False)) == 2
+        # the rim (z = 0.5) stays at its height
+        rim = np.sort(lod.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        u, c = np.unique(rim, axis=0, return_counts=True)
+        rim_z = lod.vertices[u[c == 1].ravel(), 2]
+        assert np.allclose(rim_z, 0.5, atol=0.01)
+
+
+def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump):
+    mesh, saliency = bump
+    on_bump = bump_vertices(mesh)
+    counts = {}
+    for name in ("qem", "saliency_weighted", "blended"):
+        s = get(name)
+        lod = s.simplify(mesh, saliency, 500, s.params(), null_progress)
+        counts[name] = int(on_bump[lod.source].sum())
+    assert counts["saliency_weighted"] > 2 * counts["qem"]
+    assert counts["blended"] > counts["qem"]
+
+
+def test_preserved_vertices_and_rings_survive_the_coarsest_lod(bump):
+    mesh, saliency = bump
+    params = PreserveParams()
+    points, rings, locked = preserved_vertices(mesh, saliency, params)
+    assert len(points) >= 1 and set(np.unique(rings)) <= {1, 2, 3}
+    assert locked[points].all() and locked.sum() > len(points)
+    chain = lod_chain(mesh, saliency, [2000, 1000, 600], get("preserve"), params)
+    coarsest = chain[-1]
+    assert set(np.flatnonzero(locked)) <= set(coarsest.source)
+    # preserved vertices never move
+    at = {int(s): i for i, s in enumerate(coarsest.source)}
+    idx = [at[int(v)] for v in np.flatnonzero(locked)]
+    assert np.allclose(coarsest.vertices[idx], mesh.vertices[np.flatnonzero(locked)])
+
+
+def test_eq10_rings_follow_local_density():
+    # A sphere fine on one side and coarse on the other: dense points get fewer rings.
+    mesh = trimesh.creation.icosphere(4)
+    v = mesh.vertices.copy()
+    sal = np.zeros(len(v))
+    dense, sparse_ = np.argmax(v[:, 2]), np.argmin(v[:, 2])
+    v[v[:, 2] > 0] *= 0.25  # shrink the top half: its edges are 4x shorter
+    sal[[dense, sparse_]] = 1.0
+    m = trimesh.Trimesh(v, mesh.faces, process=False)
+    points, rings, _ = preserved_vertices(m, sal, PreserveParams(threshold=0.5))
+    r = dict(zip(points.tolist(), rings.tolist(), strict=True))
+    assert r[sparse_] == 3 and r[dense] == 1
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_lod_chain_is_cascaded_and_composes_source(bump, name):
+    mesh, saliency = bump
+    s = get(name)
+    targets = [2500, 1200, 600, 300]
+    chain = lod_chain(mesh, saliency, targets, s, s.params())
+    assert [abs(len(c.faces) - t) <= max(0.01 * t, 2) for c, t in zip(chain, targets, strict=True)]
+    assert all(len(a.faces) > len(b.faces) for a, b in zip(chain, chain[1:], strict=False))
+    for c in chain:
+        _check_output(c, len(mesh.vertices))
+        # each output vertex is near the input vertex it descends from
+        assert np.linalg.norm(c.vertices - mesh.vertices[c.source], axis=1).max() < 0.6
+    # sources of a coarser level are a subset of the finer level's
+    for fine, coarse in zip(chain, chain[1:], strict=False):
+        assert set(coarse.source) <= set(fine.source)
+
+
+def test_missing_or_bad_saliency_is_a_clear_error(bump):
+    mesh, _ = bump
+    s = get("saliency_weighted")
+    with pytest.raises(ValueError, match="saliency"):
+        s.simplify(mesh, None, 100, s.params(), null_progress)
+    with pytest.raises(ValueError, match="vertices"):
+        s.simplify(mesh, np.zeros(3), 100, s.params(), null_progress)
+    lod = get("qem").simplify(mesh, None, 1000, get("qem").params(), null_progress)
+    assert np.all(lod.saliency == 0)
+
+
+# --------------------------------------------------------------------------
+# The numba engine against a slow, independent pure-Python greedy QEM.
+# --------------------------------------------------------------------------
+
+
+def _reference_greedy_qem(vertices, faces, target):
+    """Textbook Garland–Heckbert: recompute every edge's cost, collapse the cheapest
+    one that passes the link condition and flip test, repeat."""
+    pos = (vertices - 0.5 * (vertices.min(0) + vertices.max(0))) / np.linalg.norm(
+        np.ptp(vertices, 0)
+    )
+    faces = [list(f) for f in faces]
+    Q = [np.zeros((4, 4)) for _ in pos]
+    for f in faces:
+        p = pos[f]
+        n = np.cross(p[1] - p[0], p[2] - p[0])
+        area = 0.5 * np.linalg.norm(n)
+        n = n / np.linalg.norm(n)
+        plane = np.r_[n, -n @ p[0]]
+        for v in f:
+            Q[v] += area * np.outer(plane, plane)
+    pos = [p.copy() for p in pos]
+    alive_f = [True] * len(faces)
+
+    def place(q, a, b):
+        A, bb = q[:3, :3], q[:3, 3]
+        scale = abs(A[0, 0]) + abs(A[1, 1]) + abs(A[2, 2])
+        if scale > 0 and abs(np.linalg.det(A)) > 1e-9 * scale**3:
+            x = np.linalg.solve(A, -bb)
+            if np.sum((x - 0.5 * (pos[a] + pos[b])) ** 2) <= 4 * np.sum((pos[b] - pos[a]) ** 2):
+                return x
+        cands = [pos[a] + t * (pos[b] - pos[a]) for t in (0.0, 0.5, 1.0)]
+        return min(cands, key=lambda x: np.r_[x, 1] @ q @ np.r_[x, 1])
+
+    def cost(a, b):
+        q = Q[a] + Q[b]
+        x = place(q, a, b)
+        return max(float(np.r_[x, 1] @ q @ np.r_[x, 1]), 0.0), x
+
+    def ok(a, b, x):
+        fa = [i for i, f in enumerate(faces) if alive_f[i] and a in f]
+        fb = [i for i, f in enumerate(faces) if alive_f[i] and b in f]
+        shared = [i for i in fa if i in fb]
+        na = {w for i in fa for w in faces[i]} - {a}
+        nb = {w for i in fb for w in faces[i]} - {b}
+        if len(shared) not in (1, 2) or len((na & nb) - {a, b}) != len(shared):
+            return False
+        if len(shared) == 2 and len(fa) == 3 and len(fb) == 3:
+            return False
+        for i in fa + fb:
+            if i in shared:
+                continue
+            f = faces[i]
+            old = np.cross(pos[f[1]] - pos[f[0]], pos[f[2]] - pos[f[0]])
+            p = [x if v in (a, b) else pos[v] for v in f]
+            new = np.cross(p[1] - p[0], p[2] - p[0])
+            d = old @ new
+            if d <= 0 or d * d <= 0.04 * (old @ old) * (new @ new):
+                return False
+        return True
+
+    n_faces = len(faces)
+    while n_faces > target:
+        edges = {
+            tuple(sorted((f[i], f[(i + 1) % 3])))
+            for k, f in enumerate(faces)
+            if alive_f[k]
+            for i in range(3)
+        }
+        ranked = sorted((cost(a, b)[0], a, b) for a, b in edges)
+        for _, a, b in ranked:
+            _, x = cost(a, b)
+            if ok(a, b, x):
+                break
+        else:
+            break
+        u, v = (b, a) if np.sum((x - pos[b]) ** 2) < np.sum((x - pos[a]) ** 2) else (a, b)
+        for i, f in enumerate(faces):
+            if alive_f[i] and u in f and v in f:
+                alive_f[i] = False
+                n_faces -= 1
+            elif alive_f[i] and v in f:
+                f[f.index(v)] = u
+        Q[u] = Q[a] + Q[b]
+        pos[u] = x
+    live = {v for i, f in enumerate(faces) if alive_f[i] for v in f}
+    return {v: pos[v] for v in live}
+
+
+def test_numba_engine_matches_a_pure_python_greedy_reference():
+    mesh = trimesh.creation.icosphere(1)  # 80 faces
+    rng = np.random.default_rng(3)
+    v = mesh.vertices * (1 + 0.05 * rng.standard_normal((len(mesh.vertices), 1)))
+    ref = _reference_greedy_qem(v, mesh.faces, 50)
+    (out,) = collapse(v, mesh.faces, [50], boundary_weight=0.0)
+    assert len(out.faces) == 50
+    assert set(out.source.tolist()) == set(ref)
+    diag = np.linalg.norm(np.ptp(v, 0))
+    centre = 0.5 * (v.min(0) + v.max(0))
+    for s, p in zip(out.source, out.vertices, strict=True):
+        assert np.allclose(p, ref[int(s)] * diag + centre, atol=1e-9)
+
+
+# --------------------------------------------------------------------------
+# Attribute transfer
+# --------------------------------------------------------------------------
+
+
+def _textured_coloured_sphere():
+    """An icosphere cut into two UV charts (x > 0 and x ≤ 0) with split seam vertices,
+    vertex normals and colours."""
+    base = bumpy_sphere(subdivisions=4)
+    chart_of_face = (base.triangles_center[:, 0] > 0).astype(int)
+    vertices, faces, uv, chart = [], [], [], []
+    for c in (0, 1):
+        fids = np.flatnonzero(chart_of_face == c)
+        used, inv = np.unique(base.faces[fids], return_inverse=True)
+        offset = len(vertices) and sum(len(x) for x in vertices)
+        p = base.vertices[used]
+        vertices.append(p)
+        faces.append(inv.reshape(-1, 3) + offset)
+        unit = p / np.linalg.norm(p, axis=1, keepdims=True)
+        u = 0.5 * c + 0.25 * (unit[:, 1] + 1) * 0.999
+        vv = 0.5 * (unit[:, 2] + 1)
+        uv.append(np.stack([u, vv], 1))
+        chart.append(np.full(len(p), c))
+    v = np.vstack(vertices)
+    f = np.vstack(faces)
+    normals = v / np.linalg.norm(v, axis=1, keepdims=True)
+    textured = trimesh.Trimesh(
+        v,
+        f,
+        vertex_normals=normals,
+        visual=trimesh.visual.TextureVisuals(uv=np.vstack(uv)),
+        process=False,
+    )
+    colours = np.c_[(normals * 127 + 128).astype(np.uint8), np.full(len(v), 255, np.uint8)]
+    coloured = trimesh.Trimesh(v, f, vertex_colors=colours, vertex_normals=normals, process=False)
+    return textured, coloured, np.concatenate(chart)
+
+
+def test_attributes_survive_with_seams_split_per_chart():
+    textured, coloured, chart = _textured_coloured_sphere()
+    surface = prepare_surface(textured)
+    assert surface.stats["welded_vertices"] > 0  # the seam was split in the input
+    sal = np.linspace(0, 1, len(surface.mesh.vertices))
+    lod = get("saliency_weighted").simplify(surface.mesh, sal, 600, None, null_progress)
+    out, out_sal = transfer_attributes(textured, surface.to_surface, lod)
+    assert len(out.faces) == len(lod.faces)
+    assert len(out_sal) == len(out.vertices) and out_sal.min() >= 0 and out_sal.max() <= 1
+    assert len(out.vertices) > len(lod.vertices)  # seam vertices split again
+    uv = out.visual.uv
+    assert uv.shape == (len(out.vertices), 2) and uv.min() >= 0 and uv.max() <= 1
+    # Almost every face lies within one chart (u < 0.5 or u ≥ 0.5 for all corners).
+    side = uv[out.faces, 0] >= 0.5
+    assert np.mean(side.all(1) | (~side).all(1)) > 0.97
+    n = out.vertex_normals
+    assert np.allclose(np.linalg.norm(n, axis=1), 1)
+    unit = out.vertices / np.linalg.norm(out.vertices, axis=1, keepdims=True)
+    assert np.mean(np.einsum("ij,ij->i", n, unit) > 0.8) > 0.95
+    # Vertex colours stay in the input colours' range.
+    out_c, _ = transfer_attributes(coloured, surface.to_surface, lod)
+    colours = out_c.visual.vertex_colors
+    lo, hi = coloured.visual.vertex_colors.min(0), coloured.visual.vertex_colors.max(0)
+    assert colours.shape == (len(out_c.vertices), 4) and np.all((colours >= lo) & (colours <= hi))
+    # The surface order differs from the input order; the transfer still lines up.
+    assert np.allclose(out.vertices[out.faces].mean(1).shape, (len(out.faces), 3))

@@ -1,0 +1,246 @@
+"""Metro-style surface distances between a mesh and its simplification.
+
+Points are sampled on one surface (its vertices plus area-uniform random points
+in its faces) and their exact distance to the other surface — to the closest
+point on any triangle, not just the closest vertex — is measured, in both
+directions. A k-d tree over triangle centroids proposes candidate triangles; a
+candidate set is accepted only when no other triangle can be closer (centroid
+distance minus the largest centroid-to-corner radius), and widened otherwise,
+so the distances are exact.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from workers.geometry import bounding_box_diagonal
+
+
+@nb.njit(cache=True)
+def _point_triangle_sq(px, py, pz, a, b, c):
+    """Squared distance from p to triangle (a, b, c) (Ericson, RTCD, Sec. 5.1.5)."""
+    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    apx, apy, apz = px - a[0], py - a[1], pz - a[2]
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        qx, qy, qz = a[0], a[1], a[2]
+    else:
+        bpx, bpy, bpz = px - b[0], py - b[1], pz - b[2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        cpx, cpy, cpz = px - c[0], py - c[1], pz - c[2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vc = d1 * d4 - d3 * d2
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            qx, qy, qz = b[0], b[1], b[2]
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            v = d1 / (d1 - d3)
+            qx, qy, qz = a[0] + v * abx, a[1] + v * aby, a[2] + v * abz
+        elif d6 >= 0.0 and d5 <= d6:
+            qx, qy, qz = c[0], c[1], c[2]
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            w = d2 / (d2 - d6)
+            qx, qy, qz = a[0] + w * acx, a[1] + w * acy, a[2] + w * acz
+        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            qx = b[0] + w * (c[0] - b[0])
+            qy = b[1] + w * (c[1] - b[1])
+            qz = b[2] + w * (c[2] - b[2])
+        else:
+            denom = 1.0 / (va + vb + vc)
+            v = vb * denom
+            w = vc * denom
+            qx = a[0] + abx * v + acx * w
+            qy = a[1] + aby * v + acy * w
+            qz = a[2] + abz * v + acz * w
+    dx, dy, dz = px - qx, py - qy, pz - qz
+    return dx * dx + dy * dy + dz * dz
+
+
+@nb.njit(cache=True)
+def _min_over_candidates(points, cand, tri):
+    n, k = cand.shape
+    best = np.empty(n)
+    for i in range(n):
+        m = np.inf
+        for j in range(k):
+            t = cand[i, j]
+            if t < 0 or t >= tri.shape[0]:
+                continue
+            d = _point_triangle_sq(
+                points[i, 0], points[i, 1], points[i, 2], tri[t, 0], tri[t, 1], tri[t, 2]
+            )
+            if d < m:
+                m = d
+        best[i] = m
+    return np.sqrt(best)
+
+
+def _sub_centroids(level: int) -> np.ndarray:
+    """(u, v) of the centroids of the level² sub-triangles of a regular split."""
+    uv = []
+    for i in range(level):
+        for j in range(level - i):
+            uv.append(((3 * i + 1) / (3 * level), (3 * j + 1) / (3 * level)))
+            if i + j <= level - 2:
+                uv.append(((3 * i + 2) / (3 * level), (3 * j + 2) / (3 * level)))
+    return np.asarray(uv)
+
+
+class SurfaceDistance:
+    """Exact point-to-surface distances to one triangle mesh, reusable across queries.
+
+    Notes
+    -----
+    The k-d tree holds proxy points: each triangle's centroid, or for triangles
+    larger than the 90th-percentile radius the centroids of a regular L² split
+    (L = ⌈r / r₉₀⌉), so that every point of every triangle lies within r₉₀ of one
+    of its proxies. A query's nearest proxies give candidate triangles; the
+    result is certified exact when the best candidate distance is at most the
+    k-th proxy distance minus r₉₀ (no other triangle can be closer), and the
+    query is retried with 4× more candidates otherwise.
+    """
+
+    _MAX_LEVEL = 64
+
+    def __init__(self, mesh: trimesh.Trimesh):
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        f = np.asarray(mesh.faces, dtype=np.int64)
+        self.tri = np.ascontiguousarray(v[f])
+        centroid = self.tri.mean(axis=1)
+        r = np.linalg.norm(self.tri - centroid[:, None, :], axis=2).max(axis=1)
+        self.n = len(f)
+        r0 = float(np.quantile(r, 0.9)) if self.n else 0.0
+        level = np.ones(self.n, dtype=np.int64)
+        if r0 > 0:
+            level = np.clip(np.ceil(r / r0).astype(np.int64), 1, self._MAX_LEVEL)
+        self.radius = float(np.max(r / level)) if self.n else 0.0
+        proxies = [centroid[level == 1]]
+        owner = [np.flatnonzero(level == 1)]
+        for lv in np.unique(level[level > 1]):
+            ids = np.flatnonzero(level == lv)
+            uv = _sub_centroids(int(lv))
+            t = self.tri[ids]
+            pts = (
+                t[:, None, 0, :]
+                + uv[None, :, 0:1] * (t[:, None, 1, :] - t[:, None, 0, :])
+                + uv[None, :, 1:2] * (t[:, None, 2, :] - t[:, None, 0, :])
+            )
+            proxies.append(pts.reshape(-1, 3))
+            owner.append(np.repeat(ids, len(uv)))
+        self.owner = np.concatenate(owner)
+        self.tree = cKDTree(np.vstack(proxies))
+        self.n_proxies = len(self.owner)
+
+    def __call__(self, points: np.ndarray, k: int = 8) -> np.ndarray:
+        """Distance from each point to the surface."""
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        out = np.empty(len(points))
+        todo = np.arange(len(points))
+        while len(todo):
+            kk = min(k, self.n_proxies)
+            cd, cand = self.tree.query(points[todo], k=kk)
+            cd = cd.reshape(len(todo), kk)
+            cand = self.owner[cand.reshape(len(todo), kk)]
+            d = _min_over_candidates(points[todo], cand, self.tri)
+            # Any triangle not among the candidates is at least this far away.
+            certain = (kk == self.n_proxies) | (d <= cd[:, -1] - self.radius)
+            out[todo[certain]] = d[certain]
+            todo = todo[~certain]
+            k *= 4
+        return out
+
+
+def sample_surface(
+    mesh: trimesh.Trimesh, count: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area-uniform random points on the faces.
+
+    Returns
+    -------
+    points : (count, 3) float64
+    face : (count,) int64
+    barycentric : (count, 3) float64
+    """
+    rng = np.random.default_rng(seed)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    cdf = np.cumsum(area)
+    if count <= 0 or cdf[-1] <= 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    face = np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right")
+    face = np.minimum(face, len(f) - 1)
+    r1 = np.sqrt(rng.random(count))
+    r2 = rng.random(count)
+    bary = np.stack([1.0 - r1, r1 * (1.0 - r2), r1 * r2], axis=1)
+    points = np.einsum("ij,ijk->ik", bary, tri[face])
+    return points, face, bary
+
+
+def _stats(d: np.ndarray) -> dict[str, float]:
+    if d.size == 0:
+        return {"max": 0.0, "mean": 0.0, "rms": 0.0}
+    return {
+        "max": float(d.max()),
+        "mean": float(d.mean()),
+        "rms": float(np.sqrt(np.mean(d * d))),
+    }
+
+
+def hausdorff(
+    a: trimesh.Trimesh,
+    b: trimesh.Trimesh,
+    samples: int | None = None,
+    seed: int = 0,
+    normalise_by: float | None = None,
+) -> dict[str, dict[str, float]]:
+    """Symmetric Metro-style Hausdorff distance between two surfaces.
+
+    Parameters
+    ----------
+    a, b : trimesh.Trimesh
+    samples : int, optional
+        Random face samples per direction, on top of the sampled surface's
+        vertices; default one per face of the larger mesh.
+    seed : int
+    normalise_by : float, optional
+        Divide every distance by this (default: ``a``'s bounding-box diagonal).
+
+    Returns
+    -------
+    dict
+        ``{"a_to_b": {max, mean, rms}, "b_to_a": {...}, "symmetric": {...}}``;
+        symmetric max is the larger one-sided max (the Hausdorff distance), and
+        symmetric mean and RMS are the larger one-sided values (Metro reports one
+        direction at a time; taking the larger keeps a one-sided collapse from
+        hiding).
+
+    References
+    ----------
+    .. [1] P. Cignoni, C. Rocchini and R. Scopigno, "Metro: measuring error on
+       simplified surfaces", Computer Graphics Forum 17(2), 1998.
+    """
+    scale = normalise_by if normalise_by is not None else bounding_box_diagonal(a.vertices)
+    scale = float(scale) or 1.0
+    count = samples if samples is not None else max(len(a.faces), len(b.faces))
+    da = _one_sided(a, SurfaceDistance(b), count, seed) / scale
+    db = _one_sided(b, SurfaceDistance(a), count, seed + 1) / scale
+    fa, fb = _stats(da), _stats(db)
+    sym = {k: max(fa[k], fb[k]) for k in fa}
+    return {"a_to_b": fa, "b_to_a": fb, "symmetric": sym}
+
+
+def _one_sided(src: trimesh.Trimesh, dist: SurfaceDistance, count: int, seed: int) -> np.ndarray:
+    pts, _, _ = sample_surface(src, count, seed)
+    used = np.unique(np.asarray(src.faces).ravel())
+    return dist(np.vstack([np.asarray(src.vertices, dtype=np.float64)[used], pts]))

@@ -1,0 +1,126 @@
+"""The per-LOD error report."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from workers.geometry import bounding_box_diagonal
+from workers.metrics.distance import SurfaceDistance, _stats, sample_surface
+
+#: The salient region is the top 20 % of the original's vertices by saliency.
+SALIENT_FRACTION = 0.2
+
+
+def salient_region_error(
+    original: trimesh.Trimesh,
+    original_saliency: np.ndarray,
+    lod: trimesh.Trimesh,
+    samples: int | None = None,
+    seed: int = 0,
+    distance: SurfaceDistance | None = None,
+) -> dict[str, float]:
+    """Distance from the original's salient region to the LOD.
+
+    Samples the original (vertices plus area-uniform face points, one per face by
+    default), keeps those whose saliency — barycentrically interpolated from the
+    vertices — is at or above the (1 − ``fraction``) quantile of the per-vertex
+    map, and measures their distance to the LOD surface, normalised by the
+    original's bounding-box diagonal.
+
+    Returns
+    -------
+    dict
+        ``{"max", "mean", "rms", "samples", "threshold"}``.
+
+    Notes
+    -----
+    One-sided (original → LOD): the question is how well the salient surface is
+    reproduced; the other direction cannot be attributed to a region of the
+    original.
+    """
+    count = samples if samples is not None else len(original.faces)
+    points, sal, threshold = _salient_samples(original, original_saliency, count, seed)
+    keep = sal >= threshold
+    dist = distance if distance is not None else SurfaceDistance(lod)
+    d = dist(points[keep]) / (bounding_box_diagonal(original.vertices) or 1.0)
+    return {**_stats(d), "samples": int(keep.sum()), "threshold": threshold}
+
+
+def _salient_samples(original, saliency, count, seed):
+    """Original's sample points (vertices, then face points), their interpolated
+    saliency (zeros without a map) and the salient-region threshold."""
+    faces = np.asarray(original.faces, dtype=np.int64)
+    pts, face, bary = sample_surface(original, count, seed)
+    used = np.unique(faces.ravel())
+    points = np.vstack([np.asarray(original.vertices, dtype=np.float64)[used], pts])
+    if saliency is None:
+        return points, np.zeros(len(points)), np.inf
+    s = np.asarray(saliency, dtype=np.float64)
+    sal = np.concatenate([s[used], np.einsum("ij,ij->i", bary, s[faces[face]])])
+    threshold = float(np.quantile(s[used], 1.0 - SALIENT_FRACTION)) if len(used) else 0.0
+    return points, sal, threshold
+
+
+def error_report(
+    original: trimesh.Trimesh,
+    original_saliency: np.ndarray | None,
+    lod: trimesh.Trimesh,
+    samples: int | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """JSON-able error report of one LOD against the original surface.
+
+    Parameters
+    ----------
+    original : trimesh.Trimesh
+        The surface the LOD was simplified from.
+    original_saliency : (n,) ndarray or None
+        Per-vertex saliency of ``original``; the salient-region error is None
+        without it.
+    lod : trimesh.Trimesh
+    samples : int, optional
+        Face samples per direction (default: one per face of the original).
+    seed : int
+
+    Returns
+    -------
+    dict
+        ``faces``, ``vertices``, ``original_faces``, ``original_vertices``,
+        ``diagonal``, ``hausdorff`` (``{max, mean, rms}``, symmetric, divided by
+        the original's bounding-box diagonal), ``original_to_lod`` and
+        ``lod_to_original`` (the one-sided values) and ``salient_region``
+        (:func:`salient_region_error`, or None).
+
+    References
+    ----------
+    .. [1] P. Cignoni, C. Rocchini and R. Scopigno, "Metro: measuring error on
+       simplified surfaces", Computer Graphics Forum 17(2), 1998.
+    """
+    diag = bounding_box_diagonal(original.vertices) or 1.0
+    count = samples if samples is not None else len(original.faces)
+    points, sal, threshold = _salient_samples(original, original_saliency, count, seed)
+    fwd = SurfaceDistance(lod)(points) / diag
+    pts_b, _, _ = sample_surface(lod, count, seed + 1)
+    used_b = np.unique(np.asarray(lod.faces).ravel())
+    bwd = SurfaceDistance(original)(np.vstack([np.asarray(lod.vertices, float)[used_b], pts_b]))
+    bwd = bwd / diag
+    f, b = _stats(fwd), _stats(bwd)
+    region = None
+    if original_saliency is not None:
+        keep = sal >= threshold
+        region = {**_stats(fwd[keep]), "samples": int(keep.sum()), "threshold": threshold}
+    return {
+        "faces": int(len(lod.faces)),
+        "vertices": int(len(lod.vertices)),
+        "original_faces": int(len(original.faces)),
+        "original_vertices": int(len(original.vertices)),
+        "diagonal": float(diag),
+        "samples": int(count),
+        "hausdorff": {k: max(f[k], b[k]) for k in f},
+        "original_to_lod": f,
+        "lod_to_original": b,
+        "salient_region": region,
+    }

@@ -1,0 +1,103 @@
+"""Simplifiers: plain and saliency-guided QEM edge collapse, one registry.
+
+A simplifier module exposes a pydantic ``Params`` model whose defaults are the
+paper's values and a function::
+
+    simplify(mesh, saliency, target_faces, params, progress) -> SimplifiedMesh
+
+where ``mesh`` is the welded, cleaned surface (``process=False``; it may be open
+and have several components), ``saliency`` one float per vertex in [0, 1] (None
+is accepted only where ``needs_saliency`` is False) and ``target_faces`` the face
+count to reach (callers convert ratios). It registers itself here with
+:func:`register`; nothing else lists simplifiers by hand.
+
+Registered: ``qem`` (fast-simplification, the baseline), ``saliency_weighted``
+(Lee et al. 2005), ``blended`` (Bulbul et al. 2010, Eq. 7) and ``preserve``
+(Rouhafzay and Cretu, Sec. 3.8–3.9). The last three share one collapse engine
+(:mod:`workers.simplify.engine`).
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel
+
+from workers.progress import Progress
+
+
+@dataclass
+class SimplifiedMesh:
+    """A simplified surface and its ties to the surface it came from.
+
+    Attributes
+    ----------
+    vertices : (m, 3) float64
+    faces : (k, 3) int64
+    saliency : (m,) float64 in [0, 1]
+        The input saliency carried to each output vertex (zeros when none was given).
+    source : (m,) int64
+        For each output vertex, the input vertex it descends from: the survivor of
+        the collapses that merged into it.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    saliency: np.ndarray
+    source: np.ndarray
+
+
+@dataclass(frozen=True)
+class Simplifier:
+    name: str
+    params: type[BaseModel]
+    simplify: Callable[..., SimplifiedMesh]
+    title: str
+    reference: str
+    needs_saliency: bool = True
+    #: Optional ``chain(mesh, saliency, targets, params, progress) -> list[SimplifiedMesh]``
+    #: building a whole cascaded LOD chain in one run; :func:`workers.simplify.lod.lod_chain`
+    #: uses it when present and otherwise calls ``simplify`` level after level.
+    chain: Callable[..., list[SimplifiedMesh]] | None = None
+
+
+REGISTRY: dict[str, Simplifier] = {}
+
+# Modules imported on first use of the registry; each calls register() at import time.
+_SIMPLIFIER_MODULES = ("workers.simplify.qem", "workers.simplify.guided")
+
+
+def register(simplifier: Simplifier) -> Simplifier:
+    if simplifier.name in REGISTRY and REGISTRY[simplifier.name] is not simplifier:
+        raise ValueError(f"simplifier {simplifier.name!r} registered twice")
+    REGISTRY[simplifier.name] = simplifier
+    return simplifier
+
+
+def simplifiers() -> dict[str, Simplifier]:
+    """Every registered simplifier, importing the simplifier modules on first call."""
+    for module in _SIMPLIFIER_MODULES:
+        importlib.import_module(module)
+    return REGISTRY
+
+
+def get(name: str) -> Simplifier:
+    table = simplifiers()
+    if name not in table:
+        known = ", ".join(sorted(table))
+        raise KeyError(f"unknown simplifier {name!r}; known simplifiers: {known}")
+    return table[name]
+
+
+__all__ = [
+    "Progress",
+    "REGISTRY",
+    "SimplifiedMesh",
+    "Simplifier",
+    "get",
+    "register",
+    "simplifiers",
+]

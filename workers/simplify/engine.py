@@ -1,0 +1,879 @@
+"""One quadric-error edge-collapse engine shared by the saliency-guided simplifiers.
+
+Garland and Heckbert's QEM edge collapse, written as numba kernels
+(``cache=True``) driven from Python, with an indexed 4-ary min-heap holding one
+entry per vertex: its cheapest collapsible edge. The simplifiers differ only in
+three inputs:
+
+- ``weights``: a per-vertex factor on the vertex's quadric (Lee et al. 2005's
+  saliency weighting; 1 for plain QEM),
+- ``alpha``, ``mu`` and ``saliency``: the blended key of Bulbul et al. 2010
+  (Eq. 7) ``(1 − α)·q + α·μ·s``; ``α = 0`` gives the plain quadric error,
+- ``locked``: vertices that never move and whose faces are never removed
+  (Rouhafzay and Cretu, Sec. 3.9).
+
+Every collapse keeps the surface's topology: the link condition, no collapse of
+an interior edge between two boundary vertices, no collapse of a non-manifold
+edge, no face flip (a face's normal may not turn by more than ~78°, cos < 0.2),
+no tetrahedron pinch and no component vanishing. So a manifold input stays
+manifold and a closed one stays closed. Boundary edges get a perpendicular
+constraint plane (Garland and Heckbert 1997, Sec. 6.1) so open borders are kept.
+
+Coordinates are centred and scaled to a unit bounding-box diagonal before the
+quadrics are built, so quadric errors are in units of diagonal² (this makes
+Eq. 7's constant μ mean the same thing on every mesh) and the 3 × 3 solves are
+well conditioned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from workers.progress import Progress, null_progress
+
+#: A collapse is rejected when a surviving face's unit normal would turn so that
+#: its dot product with the old normal falls to this value or below (≈ 78°).
+FLIP_COS = 0.2
+
+# Run-loop return codes.
+_DONE = 0
+_HEAP_EMPTY = 1
+_REFS_FULL = 2
+
+
+# --------------------------------------------------------------------------
+# Quadric helpers. A quadric is 10 floats: a00 a01 a02 a11 a12 a22 b0 b1 b2 c,
+# Q(x) = xᵀAx + 2bᵀx + c.
+# --------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def _qeval(q, x, y, z):
+    return (
+        q[0] * x * x
+        + 2.0 * q[1] * x * y
+        + 2.0 * q[2] * x * z
+        + q[3] * y * y
+        + 2.0 * q[4] * y * z
+        + q[5] * z * z
+        + 2.0 * (q[6] * x + q[7] * y + q[8] * z)
+        + q[9]
+    )
+
+
+@nb.njit(cache=True)
+def _add_plane(Q, v, nx, ny, nz, d, w):
+    Q[v, 0] += w * nx * nx
+    Q[v, 1] += w * nx * ny
+    Q[v, 2] += w * nx * nz
+    Q[v, 3] += w * ny * ny
+    Q[v, 4] += w * ny * nz
+    Q[v, 5] += w * nz * nz
+    Q[v, 6] += w * d * nx
+    Q[v, 7] += w * d * ny
+    Q[v, 8] += w * d * nz
+    Q[v, 9] += w * d * d
+
+
+@nb.njit(cache=True, inline="always")
+def _placement(q, pos, a, b, out):
+    """Optimal position of the quadric ``q`` (Garland–Heckbert Sec. 4), or the best
+    of the endpoints and the midpoint when A is (nearly) singular. Writes ``out``
+    and returns the quadric error there (clamped at 0)."""
+    a00, a01, a02, a11, a12, a22 = q[0], q[1], q[2], q[3], q[4], q[5]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    scale = abs(a00) + abs(a11) + abs(a22)
+    ex = pos[b, 0] - pos[a, 0]
+    ey = pos[b, 1] - pos[a, 1]
+    ez = pos[b, 2] - pos[a, 2]
+    elen2 = ex * ex + ey * ey + ez * ez
+    if scale > 0.0 and abs(det) > 1e-9 * scale * scale * scale:
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        inv = 1.0 / det
+        x = -(c00 * q[6] + c01 * q[7] + c02 * q[8]) * inv
+        y = -(c01 * q[6] + c11 * q[7] + c12 * q[8]) * inv
+        z = -(c02 * q[6] + c12 * q[7] + c22 * q[8]) * inv
+        # An optimum far off the edge comes from a nearly flat quadric; keep the
+        # vertex local (beyond ~2 edge lengths from the midpoint, fall back).
+        mx = x - 0.5 * (pos[a, 0] + pos[b, 0])
+        my = y - 0.5 * (pos[a, 1] + pos[b, 1])
+        mz = z - 0.5 * (pos[a, 2] + pos[b, 2])
+        if mx * mx + my * my + mz * mz <= 4.0 * elen2:
+            out[0] = x
+            out[1] = y
+            out[2] = z
+            e = _qeval(q, x, y, z)
+            return e if e > 0.0 else 0.0
+    best = np.inf
+    for k in range(3):
+        t = 0.5 * k
+        x = pos[a, 0] + t * ex
+        y = pos[a, 1] + t * ey
+        z = pos[a, 2] + t * ez
+        e = _qeval(q, x, y, z)
+        if e < best:
+            best = e
+            out[0] = x
+            out[1] = y
+            out[2] = z
+    return best if best > 0.0 else 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _edge_key(Q, pos, sal, a, b, cq, cs, tmpq, tmpp):
+    """Collapse key ``cq·q + cs·max(s_a, s_b)`` at the optimal placement."""
+    for k in range(10):
+        tmpq[k] = Q[a, k] + Q[b, k]
+    err = _placement(tmpq, pos, a, b, tmpp)
+    if cs == 0.0:
+        return cq * err
+    s = sal[a] if sal[a] > sal[b] else sal[b]
+    return cq * err + cs * s
+
+
+# --------------------------------------------------------------------------
+# Setup kernels.
+# --------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def _build_refs(faces, face_alive, n, cap):
+    """Vertex → incident live faces (face id, corner), as runs in one array."""
+    count = np.zeros(n, dtype=np.int64)
+    m = faces.shape[0]
+    for f in range(m):
+        if face_alive[f]:
+            for c in range(3):
+                count[faces[f, c]] += 1
+    start = np.empty(n, dtype=np.int64)
+    acc = 0
+    for v in range(n):
+        start[v] = acc
+        acc += count[v]
+    ref_face = np.empty(max(cap, acc + 16), dtype=np.int64)
+    ref_corner = np.empty(max(cap, acc + 16), dtype=np.int8)
+    fill = np.zeros(n, dtype=np.int64)
+    for f in range(m):
+        if face_alive[f]:
+            for c in range(3):
+                v = faces[f, c]
+                k = start[v] + fill[v]
+                ref_face[k] = f
+                ref_corner[k] = c
+                fill[v] += 1
+    return start, count, ref_face, ref_corner, acc
+
+
+@nb.njit(cache=True)
+def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_face):
+    """Per-vertex quadrics: area-weighted face planes plus boundary planes, times
+    the vertex weight. Also flags boundary vertices and non-manifold vertices."""
+    n = pos.shape[0]
+    m = faces.shape[0]
+    Q = np.zeros((n, 10))
+    fn = np.zeros((m, 4))  # unit normal and d
+    farea = np.zeros(m)
+    for f in range(m):
+        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux = pos[j, 0] - pos[i, 0]
+        uy = pos[j, 1] - pos[i, 1]
+        uz = pos[j, 2] - pos[i, 2]
+        vx = pos[k, 0] - pos[i, 0]
+        vy = pos[k, 1] - pos[i, 1]
+        vz = pos[k, 2] - pos[i, 2]
+        nx = uy * vz - uz * vy
+        ny = uz * vx - ux * vz
+        nz = ux * vy - uy * vx
+        ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if ln > 0.0:
+            nx /= ln
+            ny /= ln
+            nz /= ln
+        d = -(nx * pos[i, 0] + ny * pos[i, 1] + nz * pos[i, 2])
+        fn[f, 0] = nx
+        fn[f, 1] = ny
+        fn[f, 2] = nz
+        fn[f, 3] = d
+        farea[f] = 0.5 * ln
+        for c in range(3):
+            _add_plane(Q, faces[f, c], nx, ny, nz, d, farea[f])
+    boundary = np.zeros(n, dtype=np.bool_)
+    nonmanifold = np.zeros(n, dtype=np.bool_)
+    mark = np.full(n, -1, dtype=np.int64)
+    cnt = np.zeros(n, dtype=np.int64)
+    last = np.zeros(n, dtype=np.int64)
+    nbrs = np.empty(64, dtype=np.int64)
+    for v in range(n):
+        nn = 0
+        for r in range(vstart[v], vstart[v] + vcount[v]):
+            f = ref_face[r]
+            for c in range(3):
+                w = faces[f, c]
+                if w == v:
+                    continue
+                if mark[w] != v:
+                    mark[w] = v
+                    cnt[w] = 0
+                    if nn == nbrs.shape[0]:
+                        grown = np.empty(2 * nn, dtype=np.int64)
+                        grown[:nn] = nbrs
+                        nbrs = grown
+                    nbrs[nn] = w
+                    nn += 1
+                cnt[w] += 1
+                last[w] = f
+        for t in range(nn):
+            w = nbrs[t]
+            if cnt[w] == 1:
+                boundary[v] = True
+                if w > v:
+                    f = last[w]
+                    ex = pos[w, 0] - pos[v, 0]
+                    ey = pos[w, 1] - pos[v, 1]
+                    ez = pos[w, 2] - pos[v, 2]
+                    # plane through the edge, perpendicular to its face
+                    px = ey * fn[f, 2] - ez * fn[f, 1]
+                    py = ez * fn[f, 0] - ex * fn[f, 2]
+                    pz = ex * fn[f, 1] - ey * fn[f, 0]
+                    lp = np.sqrt(px * px + py * py + pz * pz)
+                    if lp > 0.0:
+                        px /= lp
+                        py /= lp
+                        pz /= lp
+                        d = -(px * pos[v, 0] + py * pos[v, 1] + pz * pos[v, 2])
+                        bw = boundary_weight * (ex * ex + ey * ey + ez * ez)
+                        _add_plane(Q, v, px, py, pz, d, bw)
+                        _add_plane(Q, w, px, py, pz, d, bw)
+            elif cnt[w] > 2:
+                nonmanifold[v] = True
+    for v in range(n):
+        wv = weights[v]
+        for k in range(10):
+            Q[v, k] *= wv
+    return Q, boundary, nonmanifold
+
+
+# The priority queue is an indexed 4-ary min-heap with one node per vertex,
+# keyed by the vertex's cheapest collapse (its "best edge"). Rows of H are
+# (key bits, vertex): keys are non-negative floats, whose IEEE bit patterns
+# order like the values, so comparisons are on int64 and a node is one 16-byte
+# row; node i lives in row i + _H0 so the four children of a node share a
+# 64-byte cache line. hpos[v] is v's node or -1.
+_H0 = 3
+
+
+@nb.njit(cache=True, inline="always")
+def _sift_down(H, hpos, i, size):
+    k0 = H[i + _H0, 0]
+    k1 = H[i + _H0, 1]
+    while True:
+        c = 4 * i + 1
+        if c >= size:
+            break
+        best = c
+        bk = H[c + _H0, 0]
+        end = c + 4 if c + 4 <= size else size
+        for j in range(c + 1, end):
+            kj = H[j + _H0, 0]
+            if kj < bk:
+                bk = kj
+                best = j
+        if bk < k0:
+            H[i + _H0, 0] = bk
+            H[i + _H0, 1] = H[best + _H0, 1]
+            hpos[H[i + _H0, 1]] = i
+            i = best
+        else:
+            break
+    H[i + _H0, 0] = k0
+    H[i + _H0, 1] = k1
+    hpos[k1] = i
+
+
+@nb.njit(cache=True, inline="always")
+def _sift_up(H, hpos, i):
+    k0 = H[i + _H0, 0]
+    k1 = H[i + _H0, 1]
+    while i > 0:
+        p = (i - 1) >> 2
+        if H[p + _H0, 0] > k0:
+            H[i + _H0, 0] = H[p + _H0, 0]
+            H[i + _H0, 1] = H[p + _H0, 1]
+            hpos[H[i + _H0, 1]] = i
+            i = p
+        else:
+            break
+    H[i + _H0, 0] = k0
+    H[i + _H0, 1] = k1
+    hpos[k1] = i
+
+
+@nb.njit(cache=True)
+def _hset(H, hpos, size, v, kb):
+    """Insert v with key bits kb or change its key; returns the new size."""
+    i = hpos[v]
+    if i < 0:
+        H[size + _H0, 0] = kb
+        H[size + _H0, 1] = v
+        _sift_up(H, hpos, size)
+        return size + 1
+    old = H[i + _H0, 0]
+    H[i + _H0, 0] = kb
+    if kb < old:
+        _sift_up(H, hpos, i)
+    else:
+        _sift_down(H, hpos, i, size)
+    return size
+
+
+@nb.njit(cache=True)
+def _hremove(H, hpos, size, v):
+    i = hpos[v]
+    if i < 0:
+        return size
+    hpos[v] = -1
+    size -= 1
+    if i == size:
+        return size
+    old = H[i + _H0, 0]
+    H[i + _H0, 0] = H[size + _H0, 0]
+    H[i + _H0, 1] = H[size + _H0, 1]
+    hpos[H[i + _H0, 1]] = i
+    if H[i + _H0, 0] < old:
+        _sift_up(H, hpos, i)
+    else:
+        _sift_down(H, hpos, i, size)
+    return size
+
+
+@nb.njit(cache=True)
+def _neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, tick, out):
+    """Distinct neighbours of v over its live faces into ``out``; returns (count, out)."""
+    nn = 0
+    for r in range(vstart[v], vstart[v] + vcount[v]):
+        f = ref_face[r]
+        if not face_alive[f]:
+            continue
+        for c in range(3):
+            w = faces[f, c]
+            if w != v and mark[w] != tick:
+                mark[w] = tick
+                if nn == out.shape[0]:
+                    grown = np.empty(2 * nn, dtype=np.int64)
+                    grown[:nn] = out
+                    out = grown
+                out[nn] = w
+                nn += 1
+    return nn, out
+
+
+@nb.njit(cache=True)
+def _best_edge(v, pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, blocked,
+               mark, tick, nbr, cq, cs, tmpq, tmpp):  # fmt: skip
+    """Cheapest collapsible edge of v: (key, partner or -1, nbr buffer)."""
+    nn, nbr = _neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
+    best = np.inf
+    partner = -1
+    for t in range(nn):
+        w = nbr[t]
+        if blocked[w]:
+            continue
+        k = _edge_key(Q, pos, sal, v, w, cq, cs, tmpq, tmpp)
+        if k < best:
+            best = k
+            partner = w
+    return best, partner, nbr
+
+
+@nb.njit(cache=True)
+def _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face, ref_corner,
+           blocked, boundary, mark, tick, flip_cos, tmpq, newp):  # fmt: skip
+    """Whether collapsing edge (a, b) is allowed; fills tmpq (summed quadric) and
+    newp (placement). Returns (ok, faces of a, faces of b, tick)."""
+    tick += 1
+    fa = 0
+    for r in range(vstart[a], vstart[a] + vcount[a]):
+        f = ref_face[r]
+        if not face_alive[f]:
+            continue
+        fa += 1
+        for c in range(3):
+            w = faces[f, c]
+            if w != a:
+                mark[w] = tick
+    common = 0
+    shared = 0
+    fb = 0
+    opp_locked = False
+    tick += 1
+    for r in range(vstart[b], vstart[b] + vcount[b]):
+        f = ref_face[r]
+        if not face_alive[f]:
+            continue
+        fb += 1
+        if faces[f, 0] == a or faces[f, 1] == a or faces[f, 2] == a:
+            shared += 1
+            for c in range(3):
+                w = faces[f, c]
+                if w != a and w != b and blocked[w]:
+                    opp_locked = True
+        for c in range(3):
+            w = faces[f, c]
+            if w != b and w != a and mark[w] == tick - 1:
+                mark[w] = tick
+                common += 1
+    # Link condition (the vertices both endpoints share are exactly the edge's
+    # opposite vertices), no pinching, no doubled faces, no vanishing component;
+    # faces touching a locked vertex are never removed.
+    if opp_locked or shared == 0 or shared > 2 or common != shared:
+        return False, fa, fb, tick
+    if shared == 2 and boundary[a] and boundary[b]:
+        return False, fa, fb, tick
+    if shared == 2 and fa == 3 and fb == 3:
+        return False, fa, fb, tick
+    if fa + fb - 2 * shared <= 0:
+        return False, fa, fb, tick
+    for k in range(10):
+        tmpq[k] = Q[a, k] + Q[b, k]
+    _placement(tmpq, pos, a, b, newp)
+    # No face may flip or degenerate.
+    for side in range(2):
+        v = a if side == 0 else b
+        o = b if side == 0 else a
+        for r in range(vstart[v], vstart[v] + vcount[v]):
+            f = ref_face[r]
+            if not face_alive[f]:
+                continue
+            c = ref_corner[r]
+            i1 = faces[f, (c + 1) % 3]
+            i2 = faces[f, (c + 2) % 3]
+            if i1 == o or i2 == o:
+                continue
+            ux = pos[i1, 0] - pos[v, 0]
+            uy = pos[i1, 1] - pos[v, 1]
+            uz = pos[i1, 2] - pos[v, 2]
+            vx = pos[i2, 0] - pos[v, 0]
+            vy = pos[i2, 1] - pos[v, 1]
+            vz = pos[i2, 2] - pos[v, 2]
+            ox = uy * vz - uz * vy
+            oy = uz * vx - ux * vz
+            oz = ux * vy - uy * vx
+            ux = pos[i1, 0] - newp[0]
+            uy = pos[i1, 1] - newp[1]
+            uz = pos[i1, 2] - newp[2]
+            vx = pos[i2, 0] - newp[0]
+            vy = pos[i2, 1] - newp[1]
+            vz = pos[i2, 2] - newp[2]
+            nx = uy * vz - uz * vy
+            ny = uz * vx - ux * vz
+            nz = ux * vy - uy * vx
+            dot = ox * nx + oy * ny + oz * nz
+            lo = ox * ox + oy * oy + oz * oz
+            ln = nx * nx + ny * ny + nz * nz
+            if dot <= 0.0 or dot * dot <= flip_cos * flip_cos * lo * ln:
+                return False, fa, fb, tick
+    return True, fa, fb, tick
+
+
+@nb.njit(cache=True)
+def _rebuild_heap(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, alive, blocked,
+                  bestkey, partner, H, hpos, cq, cs):  # fmt: skip
+    """Every live vertex's best edge, heapified. Returns the heap size."""
+    n = pos.shape[0]
+    mark = np.full(n, -1, dtype=np.int64)
+    nbr = np.empty(64, dtype=np.int64)
+    tmpq = np.empty(10)
+    tmpp = np.empty(3)
+    kbuf = np.empty(1)
+    kbits = kbuf.view(np.int64)
+    size = 0
+    for v in range(n):
+        hpos[v] = -1
+        partner[v] = -1
+        if not alive[v] or blocked[v]:
+            continue
+        k, p, nbr = _best_edge(v, pos, Q, sal, faces, face_alive, vstart, vcount, ref_face,
+                               blocked, mark, v, nbr, cq, cs, tmpq, tmpp)  # fmt: skip
+        if p < 0:
+            continue
+        bestkey[v] = k
+        partner[v] = p
+        kbuf[0] = k
+        H[size + _H0, 0] = kbits[0]
+        H[size + _H0, 1] = v
+        hpos[v] = size
+        size += 1
+    for i in range((size - 2) // 4, -1, -1):
+        _sift_down(H, hpos, i, size)
+    return size
+
+
+# --------------------------------------------------------------------------
+# The collapse loop.
+# --------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, alive,
+         blocked, boundary, parent, bestkey, partner, H, hpos, state, target, cq, cs,
+         flip_cos):  # fmt: skip
+    """Collapse until ``state[1]`` (live faces) ≤ target. ``state`` holds
+    [heap size, live faces, refs used, collapses]. Returns a code."""
+    n = pos.shape[0]
+    size = state[0]
+    nfaces = state[1]
+    ref_used = state[2]
+    ncollapse = state[3]
+    cap_refs = ref_face.shape[0]
+    kbuf = np.empty(1)
+    kbits = kbuf.view(np.int64)
+    mark = np.full(n, -1, dtype=np.int64)
+    tick = np.int64(n + 1)
+    nbr = np.empty(256, dtype=np.int64)
+    nbr2 = np.empty(64, dtype=np.int64)
+    cand = np.empty(64, dtype=np.int64)
+    ckey = np.empty(64)
+    tmpq = np.empty(10)
+    tmpq2 = np.empty(10)
+    newp = np.empty(3)
+    tmpp = np.empty(3)
+    code = _DONE
+    while nfaces > target:
+        if size == 0:
+            code = _HEAP_EMPTY
+            break
+        a = H[_H0, 1]
+        b = partner[a]
+        ok, fa, fb, tick = _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face,
+                                  ref_corner, blocked, boundary, mark, tick, flip_cos,
+                                  tmpq, newp)  # fmt: skip
+        if not ok:
+            # a's cheapest edge is not allowed now: re-key a with its cheapest
+            # allowed edge, or take it off the heap until its neighbourhood changes.
+            tick += 1
+            nn, nbr2 = _neighbours(a, faces, face_alive, vstart, vcount, ref_face, mark,
+                                   tick, nbr2)  # fmt: skip
+            if cand.shape[0] < nn:
+                cand = np.empty(2 * nn, dtype=np.int64)
+                ckey = np.empty(2 * nn)
+            nc = 0
+            for t in range(nn):
+                w = nbr2[t]
+                if w == b or blocked[w]:
+                    continue
+                cand[nc] = w
+                ckey[nc] = _edge_key(Q, pos, sal, a, w, cq, cs, tmpq2, tmpp)
+                nc += 1
+            order = np.argsort(ckey[:nc])
+            found = -1
+            for t in range(nc):
+                w = cand[order[t]]
+                okw, _fa, _fb, tick = _check(a, w, pos, Q, faces, face_alive, vstart, vcount,
+                                             ref_face, ref_corner, blocked, boundary, mark,
+                                             tick, flip_cos, tmpq2, tmpp)  # fmt: skip
+                if okw:
+                    found = order[t]
+                    break
+            if found < 0:
+                size = _hremove(H, hpos, size, a)
+                partner[a] = -1
+            else:
+                partner[a] = cand[found]
+                bestkey[a] = ckey[found]
+                kbuf[0] = ckey[found]
+                size = _hset(H, hpos, size, a, kbits[0])
+            continue
+        # ---- apply: the endpoint nearer the new position survives ------------
+        if ref_used + fa + fb > cap_refs:
+            code = _REFS_FULL
+            break
+        da = 0.0
+        db = 0.0
+        for k in range(3):
+            da += (newp[k] - pos[a, k]) ** 2
+            db += (newp[k] - pos[b, k]) ** 2
+        if db < da:
+            u = b
+            v = a
+        else:
+            u = a
+            v = b
+        # saliency of the new vertex: interpolated by distance along the edge
+        la = np.sqrt(da)
+        lb = np.sqrt(db)
+        if la + lb > 0.0:
+            sal[u] = (lb * sal[a] + la * sal[b]) / (la + lb)
+        start_new = ref_used
+        for side in range(2):
+            w0 = u if side == 0 else v
+            for r in range(vstart[w0], vstart[w0] + vcount[w0]):
+                f = ref_face[r]
+                if not face_alive[f]:
+                    continue
+                c = ref_corner[r]
+                i1 = faces[f, (c + 1) % 3]
+                i2 = faces[f, (c + 2) % 3]
+                if i1 == v or i2 == v or i1 == u or i2 == u:
+                    face_alive[f] = False  # a face of the collapsed edge
+                    nfaces -= 1
+                    continue
+                faces[f, c] = u
+                ref_face[ref_used] = f
+                ref_corner[ref_used] = c
+                ref_used += 1
+        vstart[u] = start_new
+        vcount[u] = ref_used - start_new
+        for k in range(3):
+            pos[u, k] = newp[k]
+        for k in range(10):
+            Q[u, k] = tmpq[k]
+        boundary[u] = boundary[a] or boundary[b]
+        alive[v] = False
+        vcount[v] = 0
+        parent[v] = u
+        ncollapse += 1
+        size = _hremove(H, hpos, size, v)
+        partner[v] = -1
+        # ---- new keys: u's edges, and neighbours whose best edge changed ----
+        tick += 1
+        nn, nbr = _neighbours(u, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
+        best = np.inf
+        bp = -1
+        for t in range(nn):
+            w = nbr[t]
+            if blocked[w] or blocked[u]:
+                continue
+            k = _edge_key(Q, pos, sal, u, w, cq, cs, tmpq2, tmpp)
+            if k < best:
+                best = k
+                bp = w
+            pw = partner[w]
+            if pw == a or pw == b or pw < 0:
+                tick += 1
+                kw, pw2, nbr2 = _best_edge(w, pos, Q, sal, faces, face_alive, vstart, vcount,
+                                           ref_face, blocked, mark, tick, nbr2, cq, cs,
+                                           tmpq2, tmpp)  # fmt: skip
+                if pw2 < 0:
+                    size = _hremove(H, hpos, size, w)
+                    partner[w] = -1
+                else:
+                    partner[w] = pw2
+                    bestkey[w] = kw
+                    kbuf[0] = kw
+                    size = _hset(H, hpos, size, w, kbits[0])
+            elif k < bestkey[w]:
+                partner[w] = u
+                bestkey[w] = k
+                kbuf[0] = k
+                size = _hset(H, hpos, size, w, kbits[0])
+        if bp < 0:
+            size = _hremove(H, hpos, size, u)
+            partner[u] = -1
+        else:
+            partner[u] = bp
+            bestkey[u] = best
+            kbuf[0] = best
+            size = _hset(H, hpos, size, u, kbits[0])
+    state[0] = size
+    state[1] = nfaces
+    state[2] = ref_used
+    state[3] = ncollapse
+    return code
+
+
+# --------------------------------------------------------------------------
+# Python driver.
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class EngineResult:
+    """One snapshot of the engine: compacted mesh and its map to input vertices."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    saliency: np.ndarray
+    source: np.ndarray
+
+
+def collapse(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    targets: list[int],
+    *,
+    weights: np.ndarray | None = None,
+    saliency: np.ndarray | None = None,
+    locked: np.ndarray | None = None,
+    alpha: float = 0.0,
+    mu: float = 0.0,
+    boundary_weight: float = 1000.0,
+    flip_cos: float = FLIP_COS,
+    progress: Progress = null_progress,
+) -> list[EngineResult]:
+    """Run the QEM edge-collapse engine down to each face-count target in turn.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float array
+    faces : (m, 3) int array
+    targets : list of int
+        Face-count targets, reached in decreasing order; one snapshot each. The
+        collapse sequence is one continuous run, so each level continues from
+        the previous one with its accumulated quadrics (a cascaded LOD chain).
+    weights : (n,) float array, optional
+        Factor on each vertex's quadric (default 1).
+    saliency : (n,) float array in [0, 1], optional
+        Carried to the output (interpolated by distance along each collapsed
+        edge) and used in the blended key when ``alpha > 0``.
+    locked : (n,) bool array, optional
+        Vertices that never move; faces touching them are never removed.
+    alpha, mu : float
+        Blended key ``(1 − α)·q/Ā + α·μ·max(s_a, s_b)`` (Bulbul et al. 2010,
+        Eq. 7), with q the area-weighted quadric error on the mesh scaled to a
+        unit bounding-box diagonal and Ā the mean face area there, so q/Ā is a
+        sum of squared distances in diagonal units.
+    boundary_weight : float
+        Weight of the boundary constraint planes, times the edge length².
+    flip_cos : float
+        Minimum cosine between a face's normal before and after a collapse.
+    progress : callable
+
+    Returns
+    -------
+    list of EngineResult
+        One per target, in the order of ``targets`` sorted decreasingly.
+
+    References
+    ----------
+    .. [1] M. Garland and P. S. Heckbert, "Surface simplification using quadric
+       error metrics", SIGGRAPH 1997, Sec. 4 (quadrics, optimal placement) and
+       Sec. 6.1 (boundary constraint planes).
+
+    Notes
+    -----
+    Face quadrics are weighted by face area (Garland and Heckbert 1997 leave the
+    weighting open; area weighting makes the error independent of tessellation
+    density).
+
+    The queue deviates from the usual "heap of all edges with lazy deletion":
+    each vertex has one entry, its cheapest collapsible edge, in an indexed
+    4-ary heap that is updated in place. After a collapse only the new vertex and
+    those neighbours whose best edge touched the collapsed pair are re-scored
+    (a neighbour whose best edge lies elsewhere only compares it with its new
+    edge). Measured on igea (269K faces → 10 %), stale pops of the lazy heap
+    (≈ 9 per collapse, each a full sift through ~1.2M entries) were most of the
+    run time; the per-vertex heap pops the global cheapest edge all the same.
+    When a vertex's best edge fails a validity test, the vertex is re-keyed with
+    its cheapest edge that passes, or leaves the heap until a collapse next to
+    it; if the heap runs dry before the target, it is rebuilt from all live
+    vertices, once per run of progress, so targets are met unless no valid
+    collapse exists at all.
+    """
+    pos0 = np.ascontiguousarray(vertices, dtype=np.float64)
+    n = len(pos0)
+    faces_w = np.array(faces, dtype=np.int64, copy=True)
+    m = len(faces_w)
+    lo = pos0.min(axis=0) if n else np.zeros(3)
+    hi = pos0.max(axis=0) if n else np.zeros(3)
+    diag = float(np.linalg.norm(hi - lo)) or 1.0
+    centre = 0.5 * (lo + hi)
+    pos = (pos0 - centre) / diag
+    w = np.ones(n) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
+    sal = np.zeros(n) if saliency is None else np.array(saliency, dtype=np.float64, copy=True)
+    blocked = np.zeros(n, dtype=bool) if locked is None else np.array(locked, dtype=bool)
+    face_alive = np.ones(m, dtype=bool)
+    alive = np.zeros(n, dtype=bool)
+    alive[faces_w.ravel()] = True
+
+    progress(0.0, "quadrics")
+    vstart, vcount, ref_face, ref_corner, used = _build_refs(faces_w, face_alive, n, 0)
+    Q, boundary, nonmanifold = _face_quadrics(
+        pos, faces_w, w, float(boundary_weight), vstart, vcount, ref_face
+    )
+    blocked |= nonmanifold
+    # refs grow by appending each new vertex's fan: give them room.
+    vstart, vcount, ref_face, ref_corner, used = _build_refs(faces_w, face_alive, n, 2 * 3 * m)
+    parent = np.arange(n, dtype=np.int64)
+
+    # Key = cq·q + cs·s (Eq. 7 rearranged, see workers.simplify.guided.simplify_blended).
+    # Quadrics are area-weighted, so q ≈ mean face area × Σ squared distances;
+    # dividing by the mean face area puts q back in squared distances (in units
+    # of the diagonal², like Garland and Heckbert's unweighted quadrics) before
+    # it is blended with saliency. With α = 0 the key is q itself.
+    if alpha > 0.0:
+        area = 0.5 * np.linalg.norm(
+            np.cross(
+                pos[faces_w[:, 1]] - pos[faces_w[:, 0]], pos[faces_w[:, 2]] - pos[faces_w[:, 0]]
+            ),
+            axis=1,
+        )
+        mean_area = float(area.mean()) if m else 1.0
+        cq = (1.0 - float(alpha)) / (mean_area or 1.0)
+        cs = float(alpha) * float(mu)
+    else:
+        cq, cs = 1.0, 0.0
+    bestkey = np.full(n, np.inf)
+    partner = np.full(n, -1, dtype=np.int64)
+    H = np.empty((n + _H0 + 1, 2), dtype=np.int64)
+    hpos = np.full(n, -1, dtype=np.int64)
+
+    def heap_from_scratch() -> int:
+        return _rebuild_heap(
+            pos, Q, sal, faces_w, face_alive, vstart, vcount, ref_face, alive, blocked,
+            bestkey, partner, H, hpos, cq, cs,
+        )  # fmt: skip
+
+    progress(0.1, "edge heap")
+    state = np.array([heap_from_scratch(), m, used, 0], dtype=np.int64)
+
+    results: list[EngineResult] = []
+    ordered = sorted((int(t) for t in targets), reverse=True)
+    for i, target in enumerate(ordered):
+        last_rebuild_collapses = -1
+        while True:
+            code = _run(
+                pos, Q, sal, faces_w, face_alive, vstart, vcount, ref_face, ref_corner,
+                alive, blocked, boundary, parent, bestkey, partner, H, hpos, state,
+                max(int(target), 0), cq, cs, float(flip_cos),
+            )  # fmt: skip
+            if code == _DONE:
+                break
+            if code == _REFS_FULL:
+                vstart, vcount, ref_face, ref_corner, used = _build_refs(
+                    faces_w, face_alive, n, 2 * 3 * int(state[1]) + 1024
+                )
+                state[2] = used
+                continue
+            # heap empty: every remaining vertex was parked by a rejection;
+            # rebuild once per run of progress.
+            if state[3] == last_rebuild_collapses:
+                break
+            last_rebuild_collapses = int(state[3])
+            state[0] = heap_from_scratch()
+        results.append(_snapshot(pos * diag + centre, faces_w, face_alive, sal))
+        progress((i + 1) / len(ordered), f"level {i + 1}/{len(ordered)}")
+    return results
+
+
+def _snapshot(pos, faces, face_alive, sal) -> EngineResult:
+    live = faces[face_alive]
+    n = len(pos)
+    used = np.zeros(n, dtype=bool)
+    used[live.ravel()] = True
+    ids = np.flatnonzero(used)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[ids] = np.arange(len(ids))
+    return EngineResult(
+        vertices=pos[ids].copy(),
+        faces=remap[live],
+        saliency=np.clip(sal[ids], 0.0, 1.0),
+        source=ids.astype(np.int64),
+    )

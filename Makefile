@@ -9,7 +9,7 @@ PORT   ?= 8000
 WORKERS ?= 2
 PYTEST_ARGS ?=
 
-.PHONY: serve test lint openapi bench clean
+.PHONY: serve test lint openapi bench clean demo-assets browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,11 +27,28 @@ node_modules/.installed: package.json package-lock.json
 	npm ci --no-audit --no-fund --loglevel=error
 	touch $@
 
-serve: $(VENV)/.runtime
+# The browser demo's three.js comes from npm; the API works without it.
+demo-assets:
+	@if command -v npm >/dev/null 2>&1; then \
+	  [ node_modules/.installed -nt package-lock.json ] || \
+	  { npm ci --no-audit --no-fund --loglevel=error && touch node_modules/.installed; }; \
+	else echo "npm not found: the API runs, but the browser demo at / needs 'npm ci'"; fi
+
+serve: $(VENV)/.runtime demo-assets
 	$(BIN)/salience serve --host $(HOST) --port $(PORT) --workers $(WORKERS)
 
-test: $(VENV)/.test node_modules/.installed
+# The browser test drives Debian's chromium (never a downloaded browser build).
+browser:
+	@if [ ! -x "$${SALIENCE_CHROMIUM:-/usr/bin/chromium}" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	  else echo "chromium not installed (apt-get install chromium): the browser test will skip"; fi; \
+	fi
+
+test: $(VENV)/.test node_modules/.installed browser
 	$(BIN)/ruff check .
+	@# Compile the numba kernels once (cached on disk) before tests start servers.
+	$(BIN)/python -c "from workers.pipeline import warm_up; warm_up()"
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 lint: $(VENV)/.test

@@ -205,6 +205,10 @@ def main() -> None:
         f"{o['service'] / o['cli']:.3f} |"
     )
     print(
+        f"| the same jobs' stage timings inside the worker | {o['inside']:.3f} | "
+        f"{o['inside'] / o['cli']:.3f} |"
+    )
+    print(
         f"| added by the service | {o['service'] - o['cli']:+.3f} | budget ≤ "
         f"{budget - o['cli']:.3f} s → {'PASS' if o['service'] <= budget else 'FAIL'} |"
     )

@@ -13,6 +13,7 @@ RUN useradd --create-home --uid 10001 salience \
 COPY --from=build /install /usr/local
 USER salience
 ENV SALIENCE_DATA_DIR=/data \
+    NUMBA_CACHE_DIR=/data/numba-cache \
     PYTHONUNBUFFERED=1
 VOLUME ["/data"]
 EXPOSE 8000

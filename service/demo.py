@@ -37,6 +37,16 @@ class ColormapList(BaseModel):
     colormaps: list[Colormap]
 
 
+class _Revalidated(StaticFiles):
+    """Static files that the browser revalidates (ETag) on every load, so that an updated
+    page or three.js is picked up at once instead of after a heuristic cache lifetime."""
+
+    async def get_response(self, path, scope):
+        response = await super().get_response(path, scope)
+        response.headers["Cache-Control"] = "no-cache"
+        return response
+
+
 def colormap_list() -> ColormapList:
     """Every colour map of ``workers.colormaps`` (the tables COLOR_0 is made from)."""
     from workers import colormaps
@@ -72,10 +82,10 @@ def install(app: FastAPI) -> None:
         """The colour maps for ``colormap`` in the spec, as 256 sRGB colours each."""
         return colormap_list()
 
-    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    app.mount("/static", _Revalidated(directory=STATIC_DIR), name="static")
     # Only the two folders the page imports from; a missing node_modules leaves these
     # unmounted, so the page's import of three.js gets a 404 and it says what to run.
     for url, sub in (("/vendor/three/build", "build"), ("/vendor/three/addons", "examples/jsm")):
         folder = THREE_DIR / sub
         if folder.is_dir():
-            app.mount(url, StaticFiles(directory=folder), name=f"three-{sub.replace('/', '-')}")
+            app.mount(url, _Revalidated(directory=folder), name=f"three-{sub.replace('/', '-')}")

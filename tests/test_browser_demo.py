@@ -302,7 +302,10 @@ def test_no_request_leaves_the_origin(page, server, tmp_path):
         page.fill("#lod-slider", str(level))
         wait_view(page, f"lee2005 heat {level} single")
     shot(page, tmp_path, f"09-sample-shape-lod{n}.png")
+    assert "succeeded" in page.inner_text("#job-status")
+    assert "100 %" in page.inner_text("#job-status")
     urls = page.requests
+    assert any(u.endswith("?wait=1") for u in urls), "the page does not long-poll the job"
     assert any("/vendor/three/build/three.module.js" in u for u in urls)
     assert any(u.endswith("/artifacts/saliency.glb") for u in urls)
     assert_same_origin(page, server.base)

@@ -162,7 +162,8 @@ def warm_up() -> None:
 
     Worker processes fork a child per job; a child inherits what its parent has
     already imported and initialised, and pays again for everything else on every
-    job (lazy imports, FFT plans): ~10% of a 100K-face lee2005 job when cold.
+    job: lazy imports, and the simplifier's numba kernels (~1 s to load from numba's
+    on-disk cache, ~40 s to compile on a machine that has never run them).
     """
     import tempfile
 
@@ -172,7 +173,7 @@ def warm_up() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "warm.ply"
         mesh.export(path)
-        run_pipeline(path, "ply", resolve_spec({}), Path(tmp) / "out")
+        run_pipeline(path, "ply", resolve_spec({"lods": [0.5]}), Path(tmp) / "out")
 
 
 def lod_targets(spec: ResolvedSpec, surface_faces: int) -> list[int]:

@@ -45,17 +45,18 @@ const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 export function sampleFile() {
   const { vertices, faces } = icosphere(5);
   // [direction, height, angular width]: one sharp small bump, one broad, one medium.
+  // Placed on the side the viewer's camera starts on, direction (0.35, 0.3, 1).
   const bumps = [
-    [unit([0.3, 1, 0.4]), 0.22, 0.12],
-    [unit([-1, 0.2, 0.5]), 0.3, 0.35],
-    [unit([0.6, -0.6, 0.7]), 0.15, 0.2],
+    [unit([0.8, 0.7, 0.9]), 0.22, 0.12],
+    [unit([-0.8, 0.3, 0.9]), 0.3, 0.35],
+    [unit([0.7, -0.6, 0.9]), 0.15, 0.2],
   ];
   const lines = ["# Salience demo sample: icosphere with three bumps and a ridge"];
   for (const v of vertices) {
     let r = 1;
     for (const [d, h, w] of bumps) r += h * Math.exp(-((Math.acos(Math.min(1, dot(v, d))) / w) ** 2));
-    // A thin ridge along part of the equator (z ≈ 0, x < 0).
-    if (v[0] < 0) r += 0.06 * Math.exp(-((v[2] / 0.05) ** 2)) * Math.min(1, -v[0] * 3);
+    // A thin ridge down the front of the lower half (x ≈ 0, y < 0, z > 0).
+    if (v[1] < 0 && v[2] > 0) r += 0.06 * Math.exp(-((v[0] / 0.04) ** 2)) * Math.min(1, -v[1] * 3);
     lines.push(`v ${(v[0] * r).toFixed(6)} ${(v[1] * r).toFixed(6)} ${(v[2] * r).toFixed(6)}`);
   }
   for (const [a, b, c] of faces) lines.push(`f ${a + 1} ${b + 1} ${c + 1}`);

@@ -19,6 +19,13 @@ ENGINE = ["saliency_weighted", "blended", "preserve"]
 ALL = ["qem", *ENGINE]
 
 
+def _components(mesh: trimesh.Trimesh) -> int:
+    # scipy's labelling: trimesh's split() would need networkx, which we do not install.
+    from trimesh.graph import connected_component_labels
+
+    return int(connected_component_labels(mesh.face_adjacency, len(mesh.faces)).max() + 1)
+
+
 @pytest.fixture(scope="module")
 def bump():
     mesh = bumpy_sphere(subdivisions=4)  # 5120 faces
@@ -77,7 +84,7 @@ def test_closed_manifold_stays_closed_manifold_without_flips(bump, name):
     out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
     assert np.all(_edge_counts(lod.faces) == 2)  # closed and edge-manifold
     assert out.is_winding_consistent and out.is_watertight
-    assert len(out.split(only_watertight=False)) == 1
+    assert _components(out) == 1
     # Star-shaped around the origin: every face normal must still point outward.
     assert np.all(np.einsum("ij,ij->i", out.triangles_center, out.face_normals) > 0)
     assert out.euler_number == 2
@@ -100,7 +107,7 @@ def test_open_mesh_keeps_its_boundary_and_components():
         counts = _edge_counts(lod.faces)
         assert counts.max() == 2 and (counts == 1).any()
         out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
-        assert len(out.split(only_watertight=False)) == 2
+        assert _components(out) == 2
         # the rim (z = 0.5) stays at its height
         rim = np.sort(lod.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
         u, c = np.unique(rim, axis=0, return_counts=True)

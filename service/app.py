@@ -38,7 +38,7 @@ log = logging.getLogger("salience.service")
 
 Owner = Annotated[str | None, Depends(authenticate)]
 
-_LONG_POLL_S = 0.02
+_LONG_POLL_S = 0.05
 
 # Above this, the truncation check (which may count lines) leaves the event loop.
 _INLINE_CHECK_BYTES = 32 * 1024 * 1024
@@ -181,7 +181,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         """Status, progress, timings, statistics, error and artifacts of one job."""
         rec = _job_or_404(job_id, owner)
         deadline = time.monotonic() + wait
-        # A long poll checks one indexed column every 20 ms: far cheaper for the machine
+        # A long poll checks one indexed column every 50 ms: far cheaper for the machine
         # than clients re-fetching the whole record (which competes with the workers).
         while rec["status"] in ("queued", "running") and time.monotonic() < deadline:
             await asyncio.sleep(min(_LONG_POLL_S, max(deadline - time.monotonic(), 0)))

@@ -29,7 +29,7 @@ from workers.store.jobstore import CANCELLED, RUNNING
 log = logging.getLogger("salience.runner")
 
 _PR_SET_PDEATHSIG = 1
-_PROGRESS_WRITE_INTERVAL_S = 0.25
+_PROGRESS_WRITE_INTERVAL_S = 0.5
 
 
 def die_with_parent(sig: int = signal.SIGKILL) -> None:

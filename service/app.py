@@ -48,7 +48,10 @@ _ERRORS = {s: {"model": ErrorResponse} for s in (401, 404, 413, 415, 422)}
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     ctx = make_context(settings or load_settings())
-    method_table()  # import the method modules now, not in the first request
+    method_table()  # import the method and simplifier modules now, not in a request
+    from workers.simplify import simplifiers
+
+    simplifiers()
     app = FastAPI(
         title="Salience",
         version="1.0.0",

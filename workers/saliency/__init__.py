@@ -9,7 +9,6 @@ generated from :data:`REGISTRY`; nothing else lists methods by hand.
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -17,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from workers.progress import Progress
+from workers.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -29,32 +29,13 @@ class Method:
     animated: bool = False
 
 
-REGISTRY: dict[str, Method] = {}
-
 # Modules imported on first use of the registry; each calls register() at import time.
-_METHOD_MODULES = ("workers.saliency.lee2005",)
-
-
-def register(method: Method) -> Method:
-    if method.name in REGISTRY and REGISTRY[method.name] is not method:
-        raise ValueError(f"saliency method {method.name!r} registered twice")
-    REGISTRY[method.name] = method
-    return method
-
-
-def methods() -> dict[str, Method]:
-    """Every registered method, importing the method modules on first call."""
-    for module in _METHOD_MODULES:
-        importlib.import_module(module)
-    return REGISTRY
-
-
-def get(name: str) -> Method:
-    table = methods()
-    if name not in table:
-        known = ", ".join(sorted(table))
-        raise KeyError(f"unknown saliency method {name!r}; known methods: {known}")
-    return table[name]
+_registry: Registry[Method] = Registry("saliency method", "methods",
+                                      ("workers.saliency.lee2005",))
+REGISTRY = _registry.entries
+register = _registry.register
+methods = _registry.all
+get = _registry.get
 
 
 __all__ = ["Method", "Progress", "REGISTRY", "register", "methods", "get"]

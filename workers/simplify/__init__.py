@@ -19,7 +19,6 @@ Registered: ``qem`` (fast-simplification, the baseline), ``saliency_weighted``
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -27,6 +26,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from workers.progress import Progress
+from workers.registry import Registry
 
 
 @dataclass
@@ -64,32 +64,14 @@ class Simplifier:
     chain: Callable[..., list[SimplifiedMesh]] | None = None
 
 
-REGISTRY: dict[str, Simplifier] = {}
-
 # Modules imported on first use of the registry; each calls register() at import time.
-_SIMPLIFIER_MODULES = ("workers.simplify.qem", "workers.simplify.guided")
-
-
-def register(simplifier: Simplifier) -> Simplifier:
-    if simplifier.name in REGISTRY and REGISTRY[simplifier.name] is not simplifier:
-        raise ValueError(f"simplifier {simplifier.name!r} registered twice")
-    REGISTRY[simplifier.name] = simplifier
-    return simplifier
-
-
-def simplifiers() -> dict[str, Simplifier]:
-    """Every registered simplifier, importing the simplifier modules on first call."""
-    for module in _SIMPLIFIER_MODULES:
-        importlib.import_module(module)
-    return REGISTRY
-
-
-def get(name: str) -> Simplifier:
-    table = simplifiers()
-    if name not in table:
-        known = ", ".join(sorted(table))
-        raise KeyError(f"unknown simplifier {name!r}; known simplifiers: {known}")
-    return table[name]
+_registry: Registry[Simplifier] = Registry(
+    "simplifier", "simplifiers", ("workers.simplify.qem", "workers.simplify.guided")
+)
+REGISTRY = _registry.entries
+register = _registry.register
+simplifiers = _registry.all
+get = _registry.get
 
 
 __all__ = [

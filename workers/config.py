@@ -6,7 +6,7 @@ Every variable is listed in README's configuration table; keep the two in step.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 
@@ -37,15 +37,6 @@ class Settings:
     reap_interval_s: float = 5.0
     max_attempts: int = 2
     workers: int = 2
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def uploads_dir(self) -> Path:
-        return self.data_dir / "uploads"
-
-    @property
-    def artifacts_dir(self) -> Path:
-        return self.data_dir / "artifacts"
 
     @property
     def queue_path(self) -> Path:

@@ -81,8 +81,6 @@ class Queue:
         else:
             self.huey.pending_count()
 
-    def flush(self) -> None:
-        self.huey.flush()
 
 
 def make_context(settings: Settings | None = None) -> Context:

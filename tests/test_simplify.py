@@ -10,7 +10,7 @@ from tests.meshes import bump_vertices, bumpy_sphere
 from workers.mesh.repair import prepare_surface
 from workers.progress import null_progress
 from workers.simplify import SimplifiedMesh, get, simplifiers
-from workers.simplify.attributes import transfer_attributes
+from workers.simplify.attributes import surface_wedges, transfer_attributes
 from workers.simplify.engine import collapse
 from workers.simplify.guided import PreserveParams, preserved_vertices
 from workers.simplify.lod import lod_chain
@@ -88,6 +88,25 @@ def test_closed_manifold_stays_closed_manifold_without_flips(bump, name):
     # Star-shaped around the origin: every face normal must still point outward.
     assert np.all(np.einsum("ij,ij->i", out.triangles_center, out.face_normals) > 0)
     assert out.euler_number == 2
+
+
+def test_batched_order_keeps_the_guarantees_and_the_error(bump):
+    # The engine's batch mode takes near-equal keys in memory order instead of
+    # strictly by key; the target, topology and error must stay those of greedy.
+    mesh, saliency = bump
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    (greedy,) = collapse(v, f, [400], saliency=saliency)
+    (batched,) = collapse(v, f, [400], saliency=saliency, batch=64)
+    assert abs(len(batched.faces) - 400) <= 4
+    out = trimesh.Trimesh(batched.vertices, batched.faces, process=False)
+    assert np.all(_edge_counts(batched.faces) == 2) and out.is_watertight
+    assert np.all(np.einsum("ij,ij->i", out.triangles_center, out.face_normals) > 0)
+    assert not np.array_equal(np.sort(greedy.source), np.sort(batched.source))
+    from workers.metrics import error_report
+
+    err = [error_report(mesh, saliency, trimesh.Trimesh(r.vertices, r.faces, process=False))
+           ["hausdorff"]["mean"] for r in (greedy, batched)]  # fmt: skip
+    assert err[1] < 1.1 * err[0]
 
 
 def test_open_mesh_keeps_its_boundary_and_components():
@@ -353,6 +372,98 @@ def test_attributes_survive_with_seams_split_per_chart():
     assert np.allclose(out.vertices[out.faces].mean(1).shape, (len(out.faces), 3))
 
 
+def _latlong_sphere(nlat=24, nlon=48):
+    """A bumped UV sphere with one longitude seam: column u = 0 is duplicated as
+    u = 1, so the seam lies inside one connected chart (poles are single vertices)."""
+    lat = np.linspace(0, np.pi, nlat + 1)[1:-1]
+    lon = np.linspace(0, 2 * np.pi, nlon + 1)
+    th, ph = np.meshgrid(lat, lon, indexing="ij")
+    r = 1 + 0.3 * np.exp(-((th - 1.2) ** 2 + (ph - 2.0) ** 2) / 0.05)
+    grid = np.stack([r * np.sin(th) * np.cos(ph), r * np.sin(th) * np.sin(ph), r * np.cos(th)], -1)
+    grid[:, -1] = grid[:, 0]  # bit-identical seam copies
+    uv = np.stack([ph / (2 * np.pi), 1 - th / np.pi], -1)
+    rows, cols = nlat - 1, nlon + 1
+    v = np.vstack([grid.reshape(-1, 3), [[0, 0, 1], [0, 0, -1]]])
+    t = np.vstack([uv.reshape(-1, 2), [[0.5, 1.0], [0.5, 0.0]]])
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    f = []
+    for i in range(rows - 1):
+        for j in range(nlon):
+            a, b, c, d = idx[i, j], idx[i, j + 1], idx[i + 1, j], idx[i + 1, j + 1]
+            f += [[a, c, b], [b, c, d]]
+    north, south = rows * cols, rows * cols + 1
+    for j in range(nlon):
+        f.append([north, idx[0, j], idx[0, j + 1]])
+        f.append([south, idx[-1, j + 1], idx[-1, j]])
+    return trimesh.Trimesh(v, np.array(f), visual=trimesh.visual.TextureVisuals(uv=t),
+                           process=False)  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["saliency_weighted", "blended", "preserve"])
+def test_uv_seams_are_kept_through_the_collapse(name):
+    textured = _latlong_sphere()
+    surface = prepare_surface(textured)
+    wedges = surface_wedges(textured, surface.face_index)
+    assert wedges is not None
+    sal = np.linspace(0, 1, len(surface.mesh.vertices))
+    target = len(surface.mesh.faces) // 8
+    (lod,) = lod_chain(surface.mesh, sal, [target], get(name), wedges=wedges)
+    assert abs(len(lod.faces) - target) <= 0.01 * target
+    out, _ = transfer_attributes(textured, surface.to_surface, lod)
+    # No face wraps around the seam (u = 0 next to u = 1 in one face).
+    assert _seam_span(out).max() < 0.5
+    # Seam vertices never move: every LOD vertex with two wedges sits exactly on a
+    # seam vertex of the input, and those keep u = 0 on one side and u = 1 on the other.
+    seam_in = textured.vertices[np.isclose(textured.visual.uv[:, 0], 1.0)]
+    split = np.flatnonzero(np.bincount(_lod_vertex_of(out, lod), minlength=len(lod.vertices)) > 1)
+    assert len(split) >= 4
+    d = np.min(np.linalg.norm(lod.vertices[split, None] - seam_in[None], axis=2), axis=1)
+    assert d.max() < 1e-12
+    # Splitting at the seam adds vertices but no crack: welded, the output is closed.
+    welded = trimesh.Trimesh(out.vertices, out.faces, process=True)
+    assert welded.is_watertight and len(welded.faces) == len(lod.faces)
+
+
+def test_without_wedges_the_same_collapse_wraps_faces_around_the_seam():
+    # The check above can fail: without wedges the engine moves seam vertices and
+    # chart-by-component transfer cannot tell the two sides of an in-chart seam apart.
+    textured = _latlong_sphere()
+    surface = prepare_surface(textured)
+    sal = np.linspace(0, 1, len(surface.mesh.vertices))
+    (lod,) = lod_chain(surface.mesh, sal, [len(surface.mesh.faces) // 8],
+                       get("saliency_weighted"))  # fmt: skip
+    out, _ = transfer_attributes(textured, surface.to_surface, lod)
+    assert _seam_span(out).max() > 0.5
+
+
+def _seam_span(out):
+    """Per corner (away from the poles, where longitude is ill-defined), how far its u
+    is from its longitude / 2π measured on its face's side of the seam: ~0 when
+    the corner takes the copy from its own side, ~1 when a face wraps the seam."""
+    v = np.asarray(out.vertices)
+    keep = (np.abs(v[:, 2]) < 0.9 * np.linalg.norm(v, axis=1))[out.faces].all(axis=1)
+    f = out.faces[keep]
+    centre = np.arctan2(v[f, 1].mean(1), v[f, 0].mean(1)) % (2 * np.pi)
+    phi = np.arctan2(v[f, 1], v[f, 0])
+    phi = centre[:, None] + (phi - centre[:, None] + np.pi) % (2 * np.pi) - np.pi
+    return np.abs(out.visual.uv[f, 0] - phi / (2 * np.pi))
+
+
+def test_a_triangle_soup_without_attributes_has_no_seams():
+    soup = bumpy_sphere(subdivisions=3)
+    corners = np.arange(3 * len(soup.faces)).reshape(-1, 3)
+    soup = trimesh.Trimesh(soup.vertices[soup.faces].reshape(-1, 3), corners, process=False)
+    surface = prepare_surface(soup)
+    assert surface_wedges(soup, surface.face_index) is None
+
+
+def _lod_vertex_of(out, lod):
+    """The LOD vertex of each output vertex (outputs split LOD vertices at seams)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(lod.vertices).query(out.vertices)[1]
+
+
 def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
     # The heap build scores each edge once for both endpoints; check it against
     # scoring every vertex's edges on its own.
@@ -365,14 +476,16 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
     alive_f = np.ones(m, dtype=bool)
     vstart, vcount, ref_face, _, _ = engine._build_refs(f, alive_f, n, 0)
     w = 1.0 + 99.0 * sal
-    Q, _, _ = engine._face_quadrics(v, f, w, 1000.0, vstart, vcount, ref_face)
+    Q = np.empty((n, 10))
+    engine._face_quadrics(v, f, w, 1000.0, vstart, vcount, ref_face, Q)
     blocked = np.zeros(n, dtype=bool)
     blocked[:5] = True
     bestkey = np.full(n, np.inf)
     partner = np.full(n, -1, dtype=np.int64)
     H = np.empty((n + engine._H0 + 1, 2), dtype=np.int64)
     hpos = np.full(n, -1, dtype=np.int32)
-    size = engine._rebuild_heap(v, Q, sal, f, alive_f, vstart, vcount, ref_face,
+    seam = np.zeros(n, dtype=bool)
+    size = engine._rebuild_heap(v, Q, sal, seam, f, alive_f, vstart, vcount, ref_face,
                                 np.ones(n, dtype=bool), blocked, bestkey, partner, H, hpos,
                                 1.0, 0.0)  # fmt: skip
     tq, tp = np.empty(10), np.empty(3)
@@ -381,15 +494,14 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
         nbrs[a].add(b)
         nbrs[b].add(a)
     for x in range(n):
-        keys = [engine._edge_key(Q, v, sal, x, y, 1.0, 0.0, tq, tp)
+        keys = [engine._edge_key(Q, v, sal, seam, x, y, 1.0, 0.0, tq, tp)
                 for y in nbrs[x] if not blocked[y]]  # fmt: skip
         if blocked[x]:
             assert hpos[x] == -1
             continue
         assert np.isclose(bestkey[x], min(keys), rtol=1e-12, atol=0.0)
-        assert np.isclose(
-            engine._edge_key(Q, v, sal, x, partner[x], 1.0, 0.0, tq, tp), bestkey[x], rtol=1e-12
-        )
+        key = engine._edge_key(Q, v, sal, seam, x, partner[x], 1.0, 0.0, tq, tp)
+        assert np.isclose(key, bestkey[x], rtol=1e-12)
     assert size == int((~blocked).sum())
     top = H[engine._H0, 1]
     assert bestkey[top] == bestkey[~blocked].min()

@@ -285,7 +285,7 @@ def build_lods(
     from workers.metrics.image import ImageError, comparison_views
     from workers.render import Renderer
     from workers.simplify import get as get_simplifier
-    from workers.simplify.attributes import transfer_attributes
+    from workers.simplify.attributes import surface_wedges, transfer_attributes
     from workers.simplify.lod import lod_chain
 
     chosen = spec.simplifier
@@ -307,6 +307,7 @@ def build_lods(
             simplifier,
             simplifier_params,
             scaled(progress, 0.0, 0.7),
+            wedges=surface_wedges(input_mesh, surface.face_index),
         )
     reports, paths = [], [out / "saliency.glb"]
     with timer.stage("lod_render_error"):

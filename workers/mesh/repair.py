@@ -44,11 +44,14 @@ class Surface:
         nearest surface vertex.
     stats : dict
         JSON-able repair statistics (see :func:`prepare_surface`).
+    face_index : numpy.ndarray of int64, shape (n_surface_faces,)
+        The input face each surface face is (same corner order).
     """
 
     mesh: trimesh.Trimesh
     to_surface: np.ndarray
     stats: dict[str, Any]
+    face_index: np.ndarray | None = None
 
     def to_input(self, values: np.ndarray) -> np.ndarray:
         """Per-surface-vertex ``values`` in the input's vertex order."""
@@ -156,7 +159,9 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
         "weld_tolerance": float(tolerance),
         **_topology(surface_faces, len(surface_vertices)),
     }
-    return Surface(mesh=surface, to_surface=to_surface, stats=stats)
+    return Surface(
+        mesh=surface, to_surface=to_surface, stats=stats, face_index=np.flatnonzero(keep)
+    )
 
 
 def _weld_groups(vertices: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:

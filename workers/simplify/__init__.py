@@ -42,12 +42,19 @@ class SimplifiedMesh:
     source : (m,) int64
         For each output vertex, the input vertex it descends from: the survivor of
         the collapses that merged into it.
+    face_source : (k,) int64 or None
+        For each output face, the input face it descends from (engine-based
+        simplifiers; None for ``qem``).
+    wedges : (k, 3) int64 or None
+        Each output corner's wedge (attribute copy), when wedges were passed in.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     saliency: np.ndarray
     source: np.ndarray
+    face_source: np.ndarray | None = None
+    wedges: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -58,8 +65,9 @@ class Simplifier:
     title: str
     reference: str
     needs_saliency: bool = True
-    #: Optional ``chain(mesh, saliency, targets, params, progress) -> list[SimplifiedMesh]``
-    #: building a whole cascaded LOD chain in one run; :func:`workers.simplify.lod.lod_chain`
+    #: Optional ``chain(mesh, saliency, targets, params, progress, *, wedges=None) ->
+    #: list[SimplifiedMesh]`` building a whole cascaded LOD chain in one run, keeping
+    #: attribute seams when given corner wedges; :func:`workers.simplify.lod.lod_chain`
     #: uses it when present and otherwise calls ``simplify`` level after level.
     chain: Callable[..., list[SimplifiedMesh]] | None = None
 

@@ -11,6 +11,59 @@ from scipy.spatial import cKDTree
 from workers.simplify import SimplifiedMesh
 
 
+def _carried(input_mesh: trimesh.Trimesh) -> dict[str, np.ndarray]:
+    """The per-vertex attributes an LOD carries: vertex normals when the file had
+    them, UVs of a textured mesh, vertex colours."""
+    n_in = len(input_mesh.vertices)
+    out: dict[str, np.ndarray] = {}
+    cache = getattr(input_mesh, "_cache", None)
+    normals = cache.cache.get("vertex_normals") if cache is not None else None
+    if normals is not None and len(normals) == n_in:
+        out["normals"] = np.asarray(normals, dtype=np.float64)
+    kind = getattr(input_mesh.visual, "kind", None)
+    if kind == "texture" and getattr(input_mesh.visual, "uv", None) is not None:
+        uv = np.asarray(input_mesh.visual.uv, dtype=np.float64)
+        if len(uv) == n_in:
+            out["uv"] = uv
+    elif kind == "vertex":
+        colors = np.asarray(input_mesh.visual.vertex_colors)
+        if len(colors) == n_in:
+            out["colors"] = colors.astype(np.float64)
+    return out
+
+
+def surface_wedges(input_mesh: trimesh.Trimesh, face_index: np.ndarray) -> np.ndarray | None:
+    """Wedge id of every surface face corner, or None when the input has no seams.
+
+    A wedge is one set of carried attributes at one position: input vertices with
+    the same position and the same normal, UV and colour are one wedge (so a
+    triangle soup without attributes has no seams), and a welded surface vertex
+    whose input copies differ has one wedge per copy. Ids are representative
+    input vertex indices, so ``input_mesh`` attributes read ``values[wedge]``.
+
+    Parameters
+    ----------
+    input_mesh : trimesh.Trimesh
+        The mesh as loaded.
+    face_index : (n_surface_faces,) int64
+        :attr:`workers.mesh.repair.Surface.face_index`.
+    """
+    v_in = np.asarray(input_mesh.vertices, dtype=np.float64)
+    attrs = _carried(input_mesh)
+    if not attrs or not len(v_in):
+        return None
+    key = np.hstack([v_in + 0.0] + [a.reshape(len(v_in), -1) + 0.0 for a in attrs.values()])
+    order = np.lexsort(key.T[::-1])
+    ordered = key[order]
+    starts = np.ones(len(key), dtype=bool)
+    starts[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
+    rep = order[starts][np.cumsum(starts) - 1]
+    wedge = np.empty(len(key), dtype=np.int64)
+    wedge[order] = rep
+    corners = wedge[np.asarray(input_mesh.faces, dtype=np.int64)[np.asarray(face_index)]]
+    return corners
+
+
 def transfer_attributes(
     input_mesh: trimesh.Trimesh, to_surface: np.ndarray, lod: SimplifiedMesh
 ) -> tuple[trimesh.Trimesh, np.ndarray]:
@@ -53,6 +106,8 @@ def transfer_attributes(
     their chart). Normals are renormalised copies of the input's normals when
     the file had normals; otherwise trimesh computes them from the faces.
     """
+    if lod.wedges is not None:
+        return _transfer_by_wedge(input_mesh, lod)
     v_in = np.asarray(input_mesh.vertices, dtype=np.float64)
     f_in = np.asarray(input_mesh.faces, dtype=np.int64)
     to_surface = np.asarray(to_surface, dtype=np.int64)
@@ -129,28 +184,39 @@ def transfer_attributes(
             out[missing] = np.einsum("ij,ij...->i...", interp_bary, values[f_in[interp_face]])
         return out
 
+    return _build(input_mesh, vertices, out_faces, carry), saliency
+
+
+def _build(input_mesh, vertices, faces, carry) -> trimesh.Trimesh:
+    """The output mesh with each carried attribute resampled by ``carry(values)``."""
+    attrs = _carried(input_mesh)
     kwargs = {}
-    cache = getattr(input_mesh, "_cache", None)
-    normals = cache.cache.get("vertex_normals") if cache is not None else None
-    if normals is not None and len(normals) == n_in:
-        nrm = carry(normals)
+    if "normals" in attrs:
+        nrm = carry(attrs["normals"])
         length = np.linalg.norm(nrm, axis=1, keepdims=True)
         kwargs["vertex_normals"] = nrm / np.where(length > 0, length, 1.0)
     visual = None
-    kind = getattr(input_mesh.visual, "kind", None)
-    if kind == "texture" and getattr(input_mesh.visual, "uv", None) is not None:
-        uv = np.asarray(input_mesh.visual.uv, dtype=np.float64)
-        if len(uv) == n_in:
-            material = getattr(input_mesh.visual, "material", None)
-            visual = trimesh.visual.TextureVisuals(uv=carry(uv), material=material)
-    elif kind == "vertex":
-        colors = np.asarray(input_mesh.visual.vertex_colors)
-        if len(colors) == n_in:
-            rgba = np.clip(np.rint(carry(colors)), 0, 255).astype(np.uint8)
-            visual = trimesh.visual.ColorVisuals(vertex_colors=rgba)
-    mesh = trimesh.Trimesh(
-        vertices=vertices, faces=out_faces, process=False, visual=visual, **kwargs
-    )
+    if "uv" in attrs:
+        material = getattr(input_mesh.visual, "material", None)
+        visual = trimesh.visual.TextureVisuals(uv=carry(attrs["uv"]), material=material)
+    elif "colors" in attrs:
+        rgba = np.clip(np.rint(carry(attrs["colors"])), 0, 255).astype(np.uint8)
+        visual = trimesh.visual.ColorVisuals(vertex_colors=rgba)
+    return trimesh.Trimesh(vertices=vertices, faces=faces, process=False, visual=visual, **kwargs)
+
+
+def _transfer_by_wedge(input_mesh, lod: SimplifiedMesh) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """One output vertex per (LOD vertex, wedge) of its corners; each takes its
+    wedge's attributes (the input copy on that side of every seam)."""
+    faces = np.asarray(lod.faces, dtype=np.int64)
+    wedges = np.asarray(lod.wedges, dtype=np.int64)
+    n_w = int(wedges.max()) + 1 if wedges.size else 1
+    flat = (faces * n_w + wedges).ravel()
+    uniq, inverse = np.unique(flat, return_inverse=True)
+    lod_vertex, wedge = uniq // n_w, uniq % n_w
+    vertices = np.asarray(lod.vertices, dtype=np.float64)[lod_vertex]
+    saliency = np.asarray(lod.saliency, dtype=np.float64)[lod_vertex]
+    mesh = _build(input_mesh, vertices, inverse.reshape(-1, 3), lambda values: values[wedge])
     return mesh, saliency
 
 

@@ -128,11 +128,36 @@ def _placement(q, pos, a, b, out):
 
 
 @nb.njit(cache=True, inline="always")
-def _edge_key(Q, pos, sal, a, b, cq, cs, tmpq, tmpp):
-    """Collapse key ``cq·q + cs·max(s_a, s_b)`` at the optimal placement."""
+def _at_vertex(q, pos, v, out):
+    for k in range(3):
+        out[k] = pos[v, k]
+    e = _qeval(q, pos[v, 0], pos[v, 1], pos[v, 2])
+    return e if e > 0.0 else 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _place(q, pos, seam, a, b, out):
+    """Placement of the merged vertex of (a, b) under the seam rule: free when
+    neither is on an attribute seam, on the seam endpoint when one is, on the
+    better endpoint when both are (a collapse along the seam, checked in
+    :func:`_check`). Returns the quadric error there."""
+    if seam[a]:
+        if not seam[b]:
+            return _at_vertex(q, pos, a, out)
+        ea = _qeval(q, pos[a, 0], pos[a, 1], pos[a, 2])
+        eb = _qeval(q, pos[b, 0], pos[b, 1], pos[b, 2])
+        return _at_vertex(q, pos, a if ea <= eb else b, out)
+    if seam[b]:
+        return _at_vertex(q, pos, b, out)
+    return _placement(q, pos, a, b, out)
+
+
+@nb.njit(cache=True, inline="always")
+def _edge_key(Q, pos, sal, seam, a, b, cq, cs, tmpq, tmpp):
+    """Collapse key ``cq·q + cs·max(s_a, s_b)`` at the merged vertex's placement."""
     for k in range(10):
         tmpq[k] = Q[a, k] + Q[b, k]
-    err = _placement(tmpq, pos, a, b, tmpp)
+    err = _place(tmpq, pos, seam, a, b, tmpp)
     if cs == 0.0:
         return cq * err
     s = sal[a] if sal[a] > sal[b] else sal[b]
@@ -172,49 +197,54 @@ def _build_refs(faces, face_alive, n, cap):
     return start, count, ref_face, ref_corner, acc
 
 
+@nb.njit(cache=True, inline="always")
+def _face_plane(pos, faces, f):
+    """Unit normal, offset and area of face f (zero normal for a degenerate face)."""
+    i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+    ux = pos[j, 0] - pos[i, 0]
+    uy = pos[j, 1] - pos[i, 1]
+    uz = pos[j, 2] - pos[i, 2]
+    vx = pos[k, 0] - pos[i, 0]
+    vy = pos[k, 1] - pos[i, 1]
+    vz = pos[k, 2] - pos[i, 2]
+    nx = uy * vz - uz * vy
+    ny = uz * vx - ux * vz
+    nz = ux * vy - uy * vx
+    ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if ln > 0.0:
+        nx /= ln
+        ny /= ln
+        nz /= ln
+    d = -(nx * pos[i, 0] + ny * pos[i, 1] + nz * pos[i, 2])
+    return nx, ny, nz, d, 0.5 * ln
+
+
 @nb.njit(cache=True)
-def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_face):
-    """Per-vertex quadrics: area-weighted face planes plus boundary planes, times
-    the vertex weight. Also flags boundary vertices and non-manifold vertices."""
+def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_face, Q):
+    """Per-vertex quadrics into ``Q``: area-weighted face planes plus boundary
+    planes, times the vertex weight. Returns boundary and non-manifold flags.
+
+    One pass over the vertices, each summing the planes of its own faces and of
+    its own boundary edges, written straight into the caller's rows: nothing is
+    scattered, so the (n, 10) and (faces, 4) temporaries of a face-scatter pass
+    (77 MB at 1M faces) are not needed. Same time and bit-identical quadrics as
+    that version (measured at 1M faces)."""
     n = pos.shape[0]
-    m = faces.shape[0]
-    Q = np.zeros((n, 10))
-    fn = np.zeros((m, 4))  # unit normal and d
-    farea = np.zeros(m)
-    for f in range(m):
-        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-        ux = pos[j, 0] - pos[i, 0]
-        uy = pos[j, 1] - pos[i, 1]
-        uz = pos[j, 2] - pos[i, 2]
-        vx = pos[k, 0] - pos[i, 0]
-        vy = pos[k, 1] - pos[i, 1]
-        vz = pos[k, 2] - pos[i, 2]
-        nx = uy * vz - uz * vy
-        ny = uz * vx - ux * vz
-        nz = ux * vy - uy * vx
-        ln = np.sqrt(nx * nx + ny * ny + nz * nz)
-        if ln > 0.0:
-            nx /= ln
-            ny /= ln
-            nz /= ln
-        d = -(nx * pos[i, 0] + ny * pos[i, 1] + nz * pos[i, 2])
-        fn[f, 0] = nx
-        fn[f, 1] = ny
-        fn[f, 2] = nz
-        fn[f, 3] = d
-        farea[f] = 0.5 * ln
-        for c in range(3):
-            _add_plane(Q, faces[f, c], nx, ny, nz, d, farea[f])
     boundary = np.zeros(n, dtype=np.bool_)
     nonmanifold = np.zeros(n, dtype=np.bool_)
     mark = np.full(n, -1, dtype=np.int64)
-    cnt = np.zeros(n, dtype=np.int64)
+    cnt = np.zeros(n, dtype=np.int32)
     last = np.zeros(n, dtype=np.int64)
     nbrs = np.empty(64, dtype=np.int64)
+    q = np.empty((1, 10))
     for v in range(n):
+        for k in range(10):
+            q[0, k] = 0.0
         nn = 0
         for r in range(vstart[v], vstart[v] + vcount[v]):
             f = ref_face[r]
+            nx, ny, nz, d, area = _face_plane(pos, faces, f)
+            _add_plane(q, 0, nx, ny, nz, d, area)
             for c in range(3):
                 w = faces[f, c]
                 if w == v:
@@ -234,31 +264,28 @@ def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_fac
             w = nbrs[t]
             if cnt[w] == 1:
                 boundary[v] = True
-                if w > v:
-                    f = last[w]
-                    ex = pos[w, 0] - pos[v, 0]
-                    ey = pos[w, 1] - pos[v, 1]
-                    ez = pos[w, 2] - pos[v, 2]
-                    # plane through the edge, perpendicular to its face
-                    px = ey * fn[f, 2] - ez * fn[f, 1]
-                    py = ez * fn[f, 0] - ex * fn[f, 2]
-                    pz = ex * fn[f, 1] - ey * fn[f, 0]
-                    lp = np.sqrt(px * px + py * py + pz * pz)
-                    if lp > 0.0:
-                        px /= lp
-                        py /= lp
-                        pz /= lp
-                        d = -(px * pos[v, 0] + py * pos[v, 1] + pz * pos[v, 2])
-                        bw = boundary_weight * (ex * ex + ey * ey + ez * ez)
-                        _add_plane(Q, v, px, py, pz, d, bw)
-                        _add_plane(Q, w, px, py, pz, d, bw)
+                # plane through the boundary edge, perpendicular to its face; both
+                # endpoints build the same plane (its sign does not enter the quadric)
+                nx, ny, nz, _d, _area = _face_plane(pos, faces, last[w])
+                ex = pos[w, 0] - pos[v, 0]
+                ey = pos[w, 1] - pos[v, 1]
+                ez = pos[w, 2] - pos[v, 2]
+                px = ey * nz - ez * ny
+                py = ez * nx - ex * nz
+                pz = ex * ny - ey * nx
+                lp = np.sqrt(px * px + py * py + pz * pz)
+                if lp > 0.0:
+                    px /= lp
+                    py /= lp
+                    pz /= lp
+                    d = -(px * pos[v, 0] + py * pos[v, 1] + pz * pos[v, 2])
+                    _add_plane(q, 0, px, py, pz, d, boundary_weight * (ex * ex + ey * ey + ez * ez))
             elif cnt[w] > 2:
                 nonmanifold[v] = True
-    for v in range(n):
         wv = weights[v]
         for k in range(10):
-            Q[v, k] *= wv
-    return Q, boundary, nonmanifold
+            Q[v, k] = wv * q[0, k]
+    return boundary, nonmanifold
 
 
 @nb.njit(cache=True)
@@ -414,6 +441,23 @@ def _hset(H, hpos, size, v, kb):
 
 
 @nb.njit(cache=True)
+def _hlower(H, hpos, size, v, kb):
+    """Insert v, or lower its stored key to kb; a higher kb leaves the stored key
+    as a lower bound (the caller keeps the true key in ``bestkey``; the run loop
+    re-sifts a stale top when it pops it). Returns the new size."""
+    i = hpos[v]
+    if i < 0:
+        H[size + _H0, 0] = kb
+        H[size + _H0, 1] = v
+        _sift_up(H, hpos, size)
+        return size + 1
+    if kb < H[i + _H0, 0]:
+        H[i + _H0, 0] = kb
+        _sift_up(H, hpos, i)
+    return size
+
+
+@nb.njit(cache=True)
 def _hremove(H, hpos, size, v):
     i = hpos[v]
     if i < 0:
@@ -455,7 +499,7 @@ def _neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, tick, out)
 
 
 @nb.njit(cache=True)
-def _best_edge(v, pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, blocked,
+def _best_edge(v, pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, blocked,
                mark, tick, nbr, cq, cs, tmpq, tmpp):  # fmt: skip
     """Cheapest collapsible edge of v: (key, partner or -1, nbr buffer)."""
     nn, nbr = _neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
@@ -465,16 +509,76 @@ def _best_edge(v, pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, bloc
         w = nbr[t]
         if blocked[w]:
             continue
-        k = _edge_key(Q, pos, sal, v, w, cq, cs, tmpq, tmpp)
+        k = _edge_key(Q, pos, sal, seam, v, w, cq, cs, tmpq, tmpp)
         if k < best:
             best = k
             partner = w
     return best, partner, nbr
 
 
+@nb.njit(cache=True, inline="always")
+def _differs(faces, wedge, f0, f1, a, b):
+    """Whether faces f0 and f1 (both holding a and b) hold different wedges at a or b."""
+    for v in (a, b):
+        x0 = -1
+        x1 = -1
+        for c in range(3):
+            if faces[f0, c] == v:
+                x0 = wedge[f0, c]
+            if faces[f1, c] == v:
+                x1 = wedge[f1, c]
+        if x0 != x1:
+            return True
+    return False
+
+
 @nb.njit(cache=True)
-def _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face, ref_corner,
-           blocked, boundary, mark, tick, flip_cos, tmpq, newp):  # fmt: skip
+def _is_seam(v, faces, face_alive, wedge, vstart, vcount, ref_face, ref_corner):
+    """Whether v's live corners reference more than one wedge (attribute copy)."""
+    first = -1
+    for r in range(vstart[v], vstart[v] + vcount[v]):
+        f = ref_face[r]
+        if not face_alive[f]:
+            continue
+        x = wedge[f, ref_corner[r]]
+        if first < 0:
+            first = x
+        elif x != first:
+            return True
+    return False
+
+
+@nb.njit(cache=True)
+def _seam_degree(v, faces, face_alive, wedge, vstart, vcount, ref_face, ref_corner, mark,
+                 tick, wv_seen, ww_seen):  # fmt: skip
+    """Number of seam edges at v (edges whose two faces hold different wedges at
+    either end); returns (count, tick)."""
+    tick += 1
+    deg = 0
+    for r in range(vstart[v], vstart[v] + vcount[v]):
+        f = ref_face[r]
+        if not face_alive[f]:
+            continue
+        c = ref_corner[r]
+        wv = wedge[f, c]
+        for d in (1, 2):
+            cw = (c + d) % 3
+            w = faces[f, cw]
+            ww = wedge[f, cw]
+            if mark[w] != tick:
+                mark[w] = tick
+                wv_seen[w] = wv
+                ww_seen[w] = ww
+            elif wv_seen[w] >= 0 and (wv_seen[w] != wv or ww_seen[w] != ww):
+                deg += 1
+                wv_seen[w] = -1  # counted
+    return deg, tick
+
+
+@nb.njit(cache=True)
+def _check(a, b, pos, Q, seam, wedge, faces, face_alive, vstart, vcount, ref_face,
+           ref_corner, blocked, boundary, mark, tick, flip_cos, tmpq, newp, wv_seen,
+           ww_seen):  # fmt: skip
     """Whether collapsing edge (a, b) is allowed; fills tmpq (summed quadric) and
     newp (placement). Returns (ok, faces of a, faces of b, tick)."""
     tick += 1
@@ -491,6 +595,8 @@ def _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face, ref_corner
     common = 0
     shared = 0
     fb = 0
+    f0 = -1
+    f1 = -1
     opp_locked = False
     tick += 1
     for r in range(vstart[b], vstart[b] + vcount[b]):
@@ -499,6 +605,10 @@ def _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face, ref_corner
             continue
         fb += 1
         if faces[f, 0] == a or faces[f, 1] == a or faces[f, 2] == a:
+            if shared == 0:
+                f0 = f
+            else:
+                f1 = f
             shared += 1
             for c in range(3):
                 w = faces[f, c]
@@ -522,7 +632,25 @@ def _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face, ref_corner
         return False, fa, fb, tick
     for k in range(10):
         tmpq[k] = Q[a, k] + Q[b, k]
-    _placement(tmpq, pos, a, b, newp)
+    if seam[a] and seam[b]:
+        # Both on attribute seams: only a collapse along a seam edge, onto an
+        # endpoint, and never one between two seam corners (where seams meet or end).
+        if shared != 2 or not _differs(faces, wedge, f0, f1, a, b):
+            return False, fa, fb, tick
+        deg_a, tick = _seam_degree(a, faces, face_alive, wedge, vstart, vcount, ref_face,
+                                   ref_corner, mark, tick, wv_seen, ww_seen)  # fmt: skip
+        deg_b, tick = _seam_degree(b, faces, face_alive, wedge, vstart, vcount, ref_face,
+                                   ref_corner, mark, tick, wv_seen, ww_seen)  # fmt: skip
+        if deg_a != 2 and deg_b != 2:
+            return False, fa, fb, tick
+        if deg_a != 2:
+            _at_vertex(tmpq, pos, a, newp)
+        elif deg_b != 2:
+            _at_vertex(tmpq, pos, b, newp)
+        else:
+            _place(tmpq, pos, seam, a, b, newp)
+    else:
+        _place(tmpq, pos, seam, a, b, newp)
     # No face may flip or degenerate.
     for side in range(2):
         v = a if side == 0 else b
@@ -563,7 +691,7 @@ def _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face, ref_corner
 
 
 @nb.njit(cache=True)
-def _rebuild_heap(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, alive, blocked,
+def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, alive, blocked,
                   bestkey, partner, H, hpos, cq, cs):  # fmt: skip
     """Every live vertex's best edge, heapified. Returns the heap size."""
     n = pos.shape[0]
@@ -587,7 +715,7 @@ def _rebuild_heap(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, aliv
             w = nbr[t]
             if w < v or blocked[w]:
                 continue
-            k = _edge_key(Q, pos, sal, v, w, cq, cs, tmpq, tmpp)
+            k = _edge_key(Q, pos, sal, seam, v, w, cq, cs, tmpq, tmpp)
             if k < bestkey[v]:
                 bestkey[v] = k
                 partner[v] = w
@@ -615,9 +743,9 @@ def _rebuild_heap(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, aliv
 
 
 @nb.njit(cache=True)
-def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, alive,
-         blocked, boundary, parent, bestkey, partner, H, hpos, state, target, cq, cs,
-         flip_cos):  # fmt: skip
+def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, ref_corner,
+         alive, blocked, boundary, parent, bestkey, partner, H, hpos, state, target, cq, cs,
+         flip_cos, batch, has_seams):  # fmt: skip
     """Collapse until ``state[1]`` (live faces) ≤ target. ``state`` holds
     [heap size, live faces, refs used, collapses]. Returns a code."""
     n = pos.shape[0]
@@ -638,16 +766,72 @@ def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, a
     tmpq2 = np.empty(10)
     newp = np.empty(3)
     tmpp = np.empty(3)
+    wv_seen = np.empty(n if has_seams else 1, dtype=np.int64)
+    ww_seen = np.empty(n if has_seams else 1, dtype=np.int64)
+    map_from = np.empty(2, dtype=np.int64)
+    map_to = np.empty(2, dtype=np.int64)
     code = _DONE
+    bat = np.empty(max(batch, 1), dtype=np.int64)
+    blen = 0
+    bi = 0
+    tau = 0.0
+    delta = 0.05
+    stack = np.empty(max(batch, 1) * 4 + 8, dtype=np.int64)
     while nfaces > target:
         if size == 0:
             code = _HEAP_EMPTY
             break
-        a = H[_H0, 1]
+        if batch > 0:
+            a = -1
+            while bi < blen:
+                v = bat[bi]
+                bi += 1
+                if hpos[v] >= 0 and bestkey[v] <= tau:
+                    a = v
+                    break
+            if a < 0:
+                # refill: fix a stale top, then every node keyed ≤ τ = k0·(1 + δ)
+                kbuf[0] = bestkey[H[_H0, 1]]
+                if H[_H0, 0] != kbits[0]:
+                    H[_H0, 0] = kbits[0]
+                    _sift_down(H, hpos, 0, size)
+                    continue
+                tau = bestkey[H[_H0, 1]] * (1.0 + delta)
+                kbuf[0] = tau
+                tb = kbits[0]
+                blen = 0
+                sp_ = 0
+                stack[0] = 0
+                sp_ = 1
+                while sp_ > 0 and blen < batch:
+                    sp_ -= 1
+                    i = stack[sp_]
+                    bat[blen] = H[i + _H0, 1]
+                    blen += 1
+                    c0 = 4 * i + 1
+                    for j in range(c0, min(c0 + 4, size)):
+                        if H[j + _H0, 0] <= tb and sp_ < stack.shape[0]:
+                            stack[sp_] = j
+                            sp_ += 1
+                if blen < batch // 4:
+                    delta *= 2.0
+                elif blen >= batch:
+                    delta *= 0.5
+                bat[:blen] = np.sort(bat[:blen])
+                bi = 0
+                continue
+        else:
+            a = H[_H0, 1]
+            kbuf[0] = bestkey[a]
+            if H[_H0, 0] != kbits[0]:
+                # a stale lower bound (see _hlower): sift the true key down, pop again
+                H[_H0, 0] = kbits[0]
+                _sift_down(H, hpos, 0, size)
+                continue
         b = partner[a]
-        ok, fa, fb, tick = _check(a, b, pos, Q, faces, face_alive, vstart, vcount, ref_face,
-                                  ref_corner, blocked, boundary, mark, tick, flip_cos,
-                                  tmpq, newp)  # fmt: skip
+        ok, fa, fb, tick = _check(a, b, pos, Q, seam, wedge, faces, face_alive, vstart, vcount,
+                                  ref_face, ref_corner, blocked, boundary, mark, tick,
+                                  flip_cos, tmpq, newp, wv_seen, ww_seen)  # fmt: skip
         if not ok:
             # a's cheapest edge is not allowed now: re-key a with its cheapest
             # allowed edge, or take it off the heap until its neighbourhood changes.
@@ -663,15 +847,16 @@ def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, a
                 if w == b or blocked[w]:
                     continue
                 cand[nc] = w
-                ckey[nc] = _edge_key(Q, pos, sal, a, w, cq, cs, tmpq2, tmpp)
+                ckey[nc] = _edge_key(Q, pos, sal, seam, a, w, cq, cs, tmpq2, tmpp)
                 nc += 1
             order = np.argsort(ckey[:nc])
             found = -1
             for t in range(nc):
                 w = cand[order[t]]
-                okw, _fa, _fb, tick = _check(a, w, pos, Q, faces, face_alive, vstart, vcount,
-                                             ref_face, ref_corner, blocked, boundary, mark,
-                                             tick, flip_cos, tmpq2, tmpp)  # fmt: skip
+                okw, _fa, _fb, tick = _check(a, w, pos, Q, seam, wedge, faces, face_alive,
+                                             vstart, vcount, ref_face, ref_corner, blocked,
+                                             boundary, mark, tick, flip_cos, tmpq2, tmpp,
+                                             wv_seen, ww_seen)  # fmt: skip
                 if okw:
                     found = order[t]
                     break
@@ -705,6 +890,7 @@ def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, a
         if la + lb > 0.0:
             sal[u] = (lb * sal[a] + la * sal[b]) / (la + lb)
         start_new = ref_used
+        nmap = 0
         for side in range(2):
             w0 = u if side == 0 else v
             for r in range(vstart[w0], vstart[w0] + vcount[w0]):
@@ -717,7 +903,19 @@ def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, a
                 if i1 == v or i2 == v or i1 == u or i2 == u:
                     face_alive[f] = False  # a face of the collapsed edge
                     nfaces -= 1
+                    if has_seams and nmap < 2:
+                        # v's wedge on this side of the edge becomes u's wedge on it
+                        cv = (c + 1) % 3 if i1 == v else (c + 2) % 3
+                        map_from[nmap] = wedge[f, cv]
+                        map_to[nmap] = wedge[f, c]
+                        nmap += 1
                     continue
+                if has_seams and side == 1 and nmap > 0:
+                    x = wedge[f, c]
+                    wedge[f, c] = map_to[0]
+                    for t in range(nmap):
+                        if map_from[t] == x:
+                            wedge[f, c] = map_to[t]
                 faces[f, c] = u
                 ref_face[ref_used] = f
                 ref_corner[ref_used] = c
@@ -738,20 +936,26 @@ def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, a
         # ---- new keys: u's edges, and neighbours whose best edge changed ----
         tick += 1
         nn, nbr = _neighbours(u, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
+        if has_seams:
+            seam[u] = _is_seam(u, faces, face_alive, wedge, vstart, vcount, ref_face, ref_corner)
+            for t in range(nn):
+                w = nbr[t]
+                seam[w] = _is_seam(w, faces, face_alive, wedge, vstart, vcount, ref_face,
+                                   ref_corner)  # fmt: skip
         best = np.inf
         bp = -1
         for t in range(nn):
             w = nbr[t]
             if blocked[w] or blocked[u]:
                 continue
-            k = _edge_key(Q, pos, sal, u, w, cq, cs, tmpq2, tmpp)
+            k = _edge_key(Q, pos, sal, seam, u, w, cq, cs, tmpq2, tmpp)
             if k < best:
                 best = k
                 bp = w
             pw = partner[w]
             if pw == a or pw == b or pw < 0:
                 tick += 1
-                kw, pw2, nbr2 = _best_edge(w, pos, Q, sal, faces, face_alive, vstart, vcount,
+                kw, pw2, nbr2 = _best_edge(w, pos, Q, sal, seam, faces, face_alive, vstart, vcount,
                                            ref_face, blocked, mark, tick, nbr2, cq, cs,
                                            tmpq2, tmpp)  # fmt: skip
                 if pw2 < 0:
@@ -761,12 +965,12 @@ def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, a
                     partner[w] = pw2
                     bestkey[w] = kw
                     kbuf[0] = kw
-                    size = _hset(H, hpos, size, w, kbits[0])
+                    size = _hlower(H, hpos, size, w, kbits[0])
             elif k < bestkey[w]:
                 partner[w] = u
                 bestkey[w] = k
                 kbuf[0] = k
-                size = _hset(H, hpos, size, w, kbits[0])
+                size = _hlower(H, hpos, size, w, kbits[0])
         if bp < 0:
             size = _hremove(H, hpos, size, u)
             partner[u] = -1
@@ -774,7 +978,7 @@ def _run(pos, Q, sal, faces, face_alive, vstart, vcount, ref_face, ref_corner, a
             partner[u] = bp
             bestkey[u] = best
             kbuf[0] = best
-            size = _hset(H, hpos, size, u, kbits[0])
+            size = _hlower(H, hpos, size, u, kbits[0])
     state[0] = size
     state[1] = nfaces
     state[2] = ref_used
@@ -795,6 +999,10 @@ class EngineResult:
     faces: np.ndarray
     saliency: np.ndarray
     source: np.ndarray
+    #: Input face each output face descends from (faces are never re-made, only
+    #: their corners move), and its corners' wedges when wedges were given.
+    face_source: np.ndarray | None = None
+    wedges: np.ndarray | None = None
 
 
 def collapse(
@@ -809,6 +1017,8 @@ def collapse(
     mu: float = 0.0,
     boundary_weight: float = 1000.0,
     flip_cos: float = FLIP_COS,
+    wedges: np.ndarray | None = None,
+    batch: int = 0,
     progress: Progress = null_progress,
 ) -> list[EngineResult]:
     """Run the QEM edge-collapse engine down to each face-count target in turn.
@@ -837,6 +1047,18 @@ def collapse(
         Weight of the boundary constraint planes, times the edge length².
     flip_cos : float
         Minimum cosine between a face's normal before and after a collapse.
+    wedges : (m, 3) int array, optional
+        Attribute copy (wedge) of each face corner: equal ids where the input
+        shares one set of UV / normal / colour across faces, different ids on
+        either side of a seam. Seams are then kept: a vertex on a seam never
+        moves, a vertex off it may merge onto it, and seam vertices merge only
+        along a seam edge onto an endpoint, never between two seam corners;
+        seam edges get constraint planes like boundaries. Output corners keep
+        their wedges (``EngineResult.wedges``).
+    batch : int
+        0 (default): strict greedy order. Otherwise collapses are taken in
+        batches of about this many heap entries whose keys lie within a factor
+        1 + δ of the cheapest, in memory (space-filling-curve) order (see Notes).
     progress : callable
 
     Returns
@@ -852,6 +1074,18 @@ def collapse(
 
     Notes
     -----
+    Attribute seams (``wedges``): a welded vertex whose input copies carry
+    different UVs, normals or colours is a seam vertex. Collapses keep seams in
+    the manner of Hoppe's wedges (Hoppe 1996, "Progressive meshes", Sec. 3) and
+    meshoptimizer's seam rules: the placement is forced onto the seam endpoint
+    (a half-edge collapse) so a seam never drifts into a chart; two seam vertices
+    merge only along a seam edge, and not when both are seam corners (a seam
+    vertex with other than two seam edges: where seams meet, end, or reach a
+    boundary); every corner carries its wedge, remapped through the collapsed
+    edge's two faces, so each output corner reads its own side's attributes.
+    The heap key of a seam-to-seam edge assumes the better endpoint; the check
+    may force the other (a corner) and collapses with that placement.
+
     Face quadrics are weighted by face area (Garland and Heckbert 1997 leave the
     weighting open; area weighting makes the error independent of tessellation
     density).
@@ -915,11 +1149,23 @@ def collapse(
     progress(0.0, "quadrics")
     # refs grow by appending each new vertex's fan: give them room.
     vstart, vcount, ref_face, ref_corner, used = _build_refs(faces_w, face_alive, n, 2 * 3 * m)
-    Q, boundary, nonmanifold = _face_quadrics(
-        pos, faces_w, w, float(boundary_weight), vstart, vcount, ref_face
+    Q = rows[:, 3:13]
+    boundary, nonmanifold = _face_quadrics(
+        pos, faces_w, w, float(boundary_weight), vstart, vcount, ref_face, Q
     )
     blocked |= nonmanifold
     parent = np.arange(n, dtype=np.int64)
+    if wedges is not None:
+        wedge_w = np.ascontiguousarray(np.asarray(wedges, dtype=np.int64).reshape(-1, 3)[forder])
+        if wedge_w.shape != faces_w.shape:
+            raise ValueError("wedges must have one id per face corner")
+        seam = _seam_flags(faces_w, wedge_w, n)
+        if seam.any():
+            _seam_planes(Q, pos, faces_w, wedge_w, w, float(boundary_weight))
+    else:
+        wedge_w = np.zeros((1, 3), dtype=np.int64)
+        seam = np.zeros(n, dtype=bool)
+    has_seams = bool(seam.any())
 
     # Key = cq·q + cs·s (Eq. 7 rearranged, see workers.simplify.guided.simplify_blended).
     # Quadrics are area-weighted, so q ≈ mean face area × Σ squared distances;
@@ -942,7 +1188,6 @@ def collapse(
     # saliency, best key, partner) share one 128-byte row, so scoring an edge
     # touches two cache lines per endpoint instead of one or two per array
     # (measured ~10 % faster on a 328K-face sphere). The kernels see strided views.
-    rows[:, 3:13] = Q
     rows[:, 13] = sal
     pos, Q, sal, bestkey = rows[:, 0:3], rows[:, 3:13], rows[:, 13], rows[:, 14]
     partner = rows.view(np.int64)[:, 15]
@@ -953,7 +1198,7 @@ def collapse(
 
     def heap_from_scratch() -> int:
         return _rebuild_heap(
-            pos, Q, sal, faces_w, face_alive, vstart, vcount, ref_face, alive, blocked,
+            pos, Q, sal, seam, faces_w, face_alive, vstart, vcount, ref_face, alive, blocked,
             bestkey, partner, H, hpos, cq, cs,
         )  # fmt: skip
 
@@ -966,9 +1211,9 @@ def collapse(
         last_rebuild_collapses = -1
         while True:
             code = _run(
-                pos, Q, sal, faces_w, face_alive, vstart, vcount, ref_face, ref_corner,
-                alive, blocked, boundary, parent, bestkey, partner, H, hpos, state,
-                max(int(target), 0), cq, cs, float(flip_cos),
+                pos, Q, sal, seam, wedge_w, faces_w, face_alive, vstart, vcount, ref_face,
+                ref_corner, alive, blocked, boundary, parent, bestkey, partner, H, hpos,
+                state, max(int(target), 0), cq, cs, float(flip_cos), int(batch), has_seams,
             )  # fmt: skip
             if code == _DONE:
                 break
@@ -986,9 +1231,64 @@ def collapse(
             state[0] = heap_from_scratch()
         snap = _snapshot(pos * diag + centre, faces_w, face_alive, sal)
         snap.source = order[snap.source]
+        snap.face_source = forder[face_alive]
+        if wedges is not None:
+            snap.wedges = wedge_w[face_alive].copy()
         results.append(snap)
         progress((i + 1) / len(ordered), f"level {i + 1}/{len(ordered)}")
     return results
+
+
+def _seam_flags(faces, wedge, n):
+    """True at vertices whose corners reference more than one wedge."""
+    lo = np.full(n, np.iinfo(np.int64).max)
+    hi = np.full(n, -1)
+    np.minimum.at(lo, faces.ravel(), wedge.ravel())
+    np.maximum.at(hi, faces.ravel(), wedge.ravel())
+    return (hi >= 0) & (lo != hi)
+
+
+def _seam_planes(Q, pos, faces, wedge, weights, boundary_weight):
+    """Add, for every seam edge, the planes through it perpendicular to its two
+    faces (Garland and Heckbert's boundary planes, Sec. 6.1, applied to seams)."""
+    m = len(faces)
+    corner = np.arange(3)
+    a = faces[:, corner].ravel()
+    b = faces[:, (corner + 1) % 3].ravel()
+    wa = wedge[:, corner].ravel()
+    wb = wedge[:, (corner + 1) % 3].ravel()
+    fid = np.repeat(np.arange(m), 3)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    order = np.lexsort((hi, lo))
+    lo, hi = lo[order], hi[order]
+    pair = np.flatnonzero((lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1]))
+    i, j = order[pair], order[pair + 1]
+    # the same edge in two faces: a seam when the wedges at either end differ
+    wi_lo = np.where(a[i] == lo[pair], wa[i], wb[i])
+    wi_hi = np.where(a[i] == lo[pair], wb[i], wa[i])
+    wj_lo = np.where(a[j] == lo[pair], wa[j], wb[j])
+    wj_hi = np.where(a[j] == lo[pair], wb[j], wa[j])
+    seam_edge = (wi_lo != wj_lo) | (wi_hi != wj_hi)
+    if not seam_edge.any():
+        return
+    e0, e1 = lo[pair][seam_edge], hi[pair][seam_edge]
+    for f in (fid[i][seam_edge], fid[j][seam_edge]):
+        tri = pos[faces[f]]
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        edge = pos[e1] - pos[e0]
+        plane = np.cross(edge, normal)
+        length = np.linalg.norm(plane, axis=1)
+        ok = length > 0
+        plane = plane[ok] / length[ok, None]
+        d = -np.einsum("ij,ij->i", plane, pos[e0[ok]])
+        bw = boundary_weight * np.einsum("ij,ij->i", edge[ok], edge[ok])
+        q = np.stack(
+            [plane[:, 0] ** 2, plane[:, 0] * plane[:, 1], plane[:, 0] * plane[:, 2],
+             plane[:, 1] ** 2, plane[:, 1] * plane[:, 2], plane[:, 2] ** 2,
+             d * plane[:, 0], d * plane[:, 1], d * plane[:, 2], d * d], axis=1,
+        ) * bw[:, None]  # fmt: skip
+        for end in (e0[ok], e1[ok]):
+            np.add.at(Q, end, q * weights[end, None])
 
 
 def _snapshot(pos, faces, face_alive, sal) -> EngineResult:

@@ -47,7 +47,14 @@ def _as_saliency(mesh: trimesh.Trimesh, saliency: np.ndarray | None, name: str) 
 
 
 def _to_simplified(r: EngineResult) -> SimplifiedMesh:
-    return SimplifiedMesh(vertices=r.vertices, faces=r.faces, saliency=r.saliency, source=r.source)
+    return SimplifiedMesh(
+        vertices=r.vertices,
+        faces=r.faces,
+        saliency=r.saliency,
+        source=r.source,
+        face_source=r.face_source,
+        wedges=r.wedges,
+    )
 
 
 def _run(mesh, targets, progress, **kw) -> list[SimplifiedMesh]:
@@ -122,13 +129,15 @@ def saliency_weights(saliency: np.ndarray, params: WeightedParams) -> np.ndarray
     return np.maximum(w, params.min_weight)
 
 
-def _weighted_chain(mesh, saliency, targets, params=None, progress=null_progress):
+def _weighted_chain(mesh, saliency, targets, params=None, progress=null_progress, *,
+                    wedges=None):
     params = params or WeightedParams()
     s = _as_saliency(mesh, saliency, "saliency_weighted")
     return _run(
         mesh,
         targets,
         progress,
+        wedges=wedges,
         weights=saliency_weights(s, params),
         saliency=s,
         boundary_weight=params.boundary_weight,
@@ -224,13 +233,15 @@ class BlendedParams(BaseModel):
     boundary_weight: float = _BOUNDARY_WEIGHT
 
 
-def _blended_chain(mesh, saliency, targets, params=None, progress=null_progress):
+def _blended_chain(mesh, saliency, targets, params=None, progress=null_progress, *,
+                   wedges=None):
     params = params or BlendedParams()
     s = _as_saliency(mesh, saliency, "blended")
     return _run(
         mesh,
         targets,
         progress,
+        wedges=wedges,
         saliency=s,
         alpha=params.alpha,
         mu=params.mu,
@@ -429,7 +440,8 @@ def preserved_vertices(
     return points, rings, locked
 
 
-def _preserve_chain(mesh, saliency, targets, params=None, progress=null_progress):
+def _preserve_chain(mesh, saliency, targets, params=None, progress=null_progress, *,
+                    wedges=None):
     params = params or PreserveParams()
     s = _as_saliency(mesh, saliency, "preserve")
     _, _, locked = preserved_vertices(mesh, s, params)
@@ -437,6 +449,7 @@ def _preserve_chain(mesh, saliency, targets, params=None, progress=null_progress
         mesh,
         targets,
         progress,
+        wedges=wedges,
         saliency=s,
         locked=locked,
         boundary_weight=params.boundary_weight,

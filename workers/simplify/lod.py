@@ -17,6 +17,7 @@ def lod_chain(
     simplifier: Simplifier,
     params: BaseModel | None = None,
     progress: Progress = null_progress,
+    wedges: np.ndarray | None = None,
 ) -> list[SimplifiedMesh]:
     """A chain of LODs, each simplified from the previous one.
 
@@ -32,6 +33,10 @@ def lod_chain(
     params : pydantic model, optional
         The simplifier's ``Params`` (its defaults when omitted).
     progress : callable
+    wedges : (faces, 3) int array, optional
+        Corner wedges of ``mesh`` (:func:`workers.simplify.attributes.surface_wedges`):
+        simplifiers with a ``chain`` keep the attribute seams they describe;
+        ``qem`` (fast-simplification) cannot and ignores them.
 
     Returns
     -------
@@ -54,7 +59,7 @@ def lod_chain(
     order = sorted(range(len(targets)), key=lambda i: -int(targets[i]))
     ordered = [int(targets[i]) for i in order]
     if simplifier.chain is not None:
-        levels = simplifier.chain(mesh, saliency, ordered, params, progress)
+        levels = simplifier.chain(mesh, saliency, ordered, params, progress, wedges=wedges)
     else:
         levels = []
         current, current_sal = mesh, saliency

@@ -90,25 +90,6 @@ def test_closed_manifold_stays_closed_manifold_without_flips(bump, name):
     assert out.euler_number == 2
 
 
-def test_batched_order_keeps_the_guarantees_and_the_error(bump):
-    # The engine's batch mode takes near-equal keys in memory order instead of
-    # strictly by key; the target, topology and error must stay those of greedy.
-    mesh, saliency = bump
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    (greedy,) = collapse(v, f, [400], saliency=saliency)
-    (batched,) = collapse(v, f, [400], saliency=saliency, batch=64)
-    assert abs(len(batched.faces) - 400) <= 4
-    out = trimesh.Trimesh(batched.vertices, batched.faces, process=False)
-    assert np.all(_edge_counts(batched.faces) == 2) and out.is_watertight
-    assert np.all(np.einsum("ij,ij->i", out.triangles_center, out.face_normals) > 0)
-    assert not np.array_equal(np.sort(greedy.source), np.sort(batched.source))
-    from workers.metrics import error_report
-
-    err = [error_report(mesh, saliency, trimesh.Trimesh(r.vertices, r.faces, process=False))
-           ["hausdorff"]["mean"] for r in (greedy, batched)]  # fmt: skip
-    assert err[1] < 1.1 * err[0]
-
-
 def test_open_mesh_keeps_its_boundary_and_components():
     grid = trimesh.creation.box().subdivide().subdivide().subdivide()  # closed box
     keep = grid.triangles_center[:, 2] < 0.49  # drop the lid: an open box
@@ -485,9 +466,11 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
     H = np.empty((n + engine._H0 + 1, 2), dtype=np.int64)
     hpos = np.full(n, -1, dtype=np.int32)
     seam = np.zeros(n, dtype=bool)
+    key2 = np.full(n, np.inf)
+    partner2 = np.full(n, -1, dtype=np.int64)
     size = engine._rebuild_heap(v, Q, sal, seam, f, alive_f, vstart, vcount, ref_face,
-                                np.ones(n, dtype=bool), blocked, bestkey, partner, H, hpos,
-                                1.0, 0.0)  # fmt: skip
+                                np.ones(n, dtype=bool), blocked, bestkey, partner, key2,
+                                partner2, H, hpos, 1.0, 0.0)  # fmt: skip
     tq, tp = np.empty(10), np.empty(3)
     nbrs = [set() for _ in range(n)]
     for a, b in mesh.edges_unique:
@@ -500,6 +483,9 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
             assert hpos[x] == -1
             continue
         assert np.isclose(bestkey[x], min(keys), rtol=1e-12, atol=0.0)
+        # ... and its second best edge the second cheapest
+        assert np.isclose(key2[x], sorted(keys)[1], rtol=1e-12, atol=0.0)
+        assert partner2[x] != partner[x]
         key = engine._edge_key(Q, v, sal, seam, x, partner[x], 1.0, 0.0, tq, tp)
         assert np.isclose(key, bestkey[x], rtol=1e-12)
     assert size == int((~blocked).sum())

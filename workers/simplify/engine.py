@@ -140,7 +140,10 @@ def _place(q, pos, seam, a, b, out):
     """Placement of the merged vertex of (a, b) under the seam rule: free when
     neither is on an attribute seam, on the seam endpoint when one is, on the
     better endpoint when both are (a collapse along the seam, checked in
-    :func:`_check`). Returns the quadric error there."""
+    :func:`_check`). Returns the quadric error there. ``seam`` is empty for a
+    mesh without seams (no per-edge flag reads then)."""
+    if seam.shape[0] == 0:
+        return _placement(q, pos, a, b, out)
     if seam[a]:
         if not seam[b]:
             return _at_vertex(q, pos, a, out)
@@ -441,23 +444,6 @@ def _hset(H, hpos, size, v, kb):
 
 
 @nb.njit(cache=True)
-def _hlower(H, hpos, size, v, kb):
-    """Insert v, or lower its stored key to kb; a higher kb leaves the stored key
-    as a lower bound (the caller keeps the true key in ``bestkey``; the run loop
-    re-sifts a stale top when it pops it). Returns the new size."""
-    i = hpos[v]
-    if i < 0:
-        H[size + _H0, 0] = kb
-        H[size + _H0, 1] = v
-        _sift_up(H, hpos, size)
-        return size + 1
-    if kb < H[i + _H0, 0]:
-        H[i + _H0, 0] = kb
-        _sift_up(H, hpos, i)
-    return size
-
-
-@nb.njit(cache=True)
 def _hremove(H, hpos, size, v):
     i = hpos[v]
     if i < 0:
@@ -499,21 +485,29 @@ def _neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, tick, out)
 
 
 @nb.njit(cache=True)
-def _best_edge(v, pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, blocked,
-               mark, tick, nbr, cq, cs, tmpq, tmpp):  # fmt: skip
-    """Cheapest collapsible edge of v: (key, partner or -1, nbr buffer)."""
+def _best_two(v, pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, blocked,
+              mark, tick, nbr, cq, cs, tmpq, tmpp):  # fmt: skip
+    """The two cheapest collapsible edges of v: (key, partner, second key, second
+    partner, nbr buffer); partners are -1 where there is no such edge."""
     nn, nbr = _neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
     best = np.inf
     partner = -1
+    best2 = np.inf
+    partner2 = -1
     for t in range(nn):
         w = nbr[t]
         if blocked[w]:
             continue
         k = _edge_key(Q, pos, sal, seam, v, w, cq, cs, tmpq, tmpp)
         if k < best:
+            best2 = best
+            partner2 = partner
             best = k
             partner = w
-    return best, partner, nbr
+        elif k < best2:
+            best2 = k
+            partner2 = w
+    return best, partner, best2, partner2, nbr
 
 
 @nb.njit(cache=True, inline="always")
@@ -632,7 +626,7 @@ def _check(a, b, pos, Q, seam, wedge, faces, face_alive, vstart, vcount, ref_fac
         return False, fa, fb, tick
     for k in range(10):
         tmpq[k] = Q[a, k] + Q[b, k]
-    if seam[a] and seam[b]:
+    if seam.shape[0] > 0 and seam[a] and seam[b]:
         # Both on attribute seams: only a collapse along a seam edge, onto an
         # endpoint, and never one between two seam corners (where seams meet or end).
         if shared != 2 or not _differs(faces, wedge, f0, f1, a, b):
@@ -692,7 +686,7 @@ def _check(a, b, pos, Q, seam, wedge, faces, face_alive, vstart, vcount, ref_fac
 
 @nb.njit(cache=True)
 def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, alive, blocked,
-                  bestkey, partner, H, hpos, cq, cs):  # fmt: skip
+                  bestkey, partner, key2, partner2, H, hpos, cq, cs):  # fmt: skip
     """Every live vertex's best edge, heapified. Returns the heap size."""
     n = pos.shape[0]
     mark = np.full(n, -1, dtype=np.int64)
@@ -706,6 +700,8 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
         hpos[v] = -1
         partner[v] = -1
         bestkey[v] = np.inf
+        partner2[v] = -1
+        key2[v] = np.inf
     # Each edge is scored once (from its lower endpoint) for both endpoints.
     for v in range(n):
         if not alive[v] or blocked[v]:
@@ -716,12 +712,15 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
             if w < v or blocked[w]:
                 continue
             k = _edge_key(Q, pos, sal, seam, v, w, cq, cs, tmpq, tmpp)
-            if k < bestkey[v]:
-                bestkey[v] = k
-                partner[v] = w
-            if k < bestkey[w]:
-                bestkey[w] = k
-                partner[w] = v
+            for x, y in ((v, w), (w, v)):
+                if k < bestkey[x]:
+                    key2[x] = bestkey[x]
+                    partner2[x] = partner[x]
+                    bestkey[x] = k
+                    partner[x] = y
+                elif k < key2[x]:
+                    key2[x] = k
+                    partner2[x] = y
     for v in range(n):
         p = partner[v]
         if p < 0:
@@ -744,8 +743,8 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
 
 @nb.njit(cache=True)
 def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, ref_corner,
-         alive, blocked, boundary, parent, bestkey, partner, H, hpos, state, target, cq, cs,
-         flip_cos, batch, has_seams):  # fmt: skip
+         alive, blocked, boundary, parent, bestkey, partner, key2, partner2, H, hpos, state,
+         target, cq, cs, flip_cos, has_seams):  # fmt: skip
     """Collapse until ``state[1]`` (live faces) ≤ target. ``state`` holds
     [heap size, live faces, refs used, collapses]. Returns a code."""
     n = pos.shape[0]
@@ -771,64 +770,12 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
     map_from = np.empty(2, dtype=np.int64)
     map_to = np.empty(2, dtype=np.int64)
     code = _DONE
-    bat = np.empty(max(batch, 1), dtype=np.int64)
-    blen = 0
-    bi = 0
-    tau = 0.0
-    delta = 0.05
-    stack = np.empty(max(batch, 1) * 4 + 8, dtype=np.int64)
     while nfaces > target:
         if size == 0:
             code = _HEAP_EMPTY
             break
-        if batch > 0:
-            a = -1
-            while bi < blen:
-                v = bat[bi]
-                bi += 1
-                if hpos[v] >= 0 and bestkey[v] <= tau:
-                    a = v
-                    break
-            if a < 0:
-                # refill: fix a stale top, then every node keyed ≤ τ = k0·(1 + δ)
-                kbuf[0] = bestkey[H[_H0, 1]]
-                if H[_H0, 0] != kbits[0]:
-                    H[_H0, 0] = kbits[0]
-                    _sift_down(H, hpos, 0, size)
-                    continue
-                tau = bestkey[H[_H0, 1]] * (1.0 + delta)
-                kbuf[0] = tau
-                tb = kbits[0]
-                blen = 0
-                sp_ = 0
-                stack[0] = 0
-                sp_ = 1
-                while sp_ > 0 and blen < batch:
-                    sp_ -= 1
-                    i = stack[sp_]
-                    bat[blen] = H[i + _H0, 1]
-                    blen += 1
-                    c0 = 4 * i + 1
-                    for j in range(c0, min(c0 + 4, size)):
-                        if H[j + _H0, 0] <= tb and sp_ < stack.shape[0]:
-                            stack[sp_] = j
-                            sp_ += 1
-                if blen < batch // 4:
-                    delta *= 2.0
-                elif blen >= batch:
-                    delta *= 0.5
-                bat[:blen] = np.sort(bat[:blen])
-                bi = 0
-                continue
-        else:
-            a = H[_H0, 1]
-            kbuf[0] = bestkey[a]
-            if H[_H0, 0] != kbits[0]:
-                # a stale lower bound (see _hlower): sift the true key down, pop again
-                H[_H0, 0] = kbits[0]
-                _sift_down(H, hpos, 0, size)
-                continue
-        b = partner[a]
+        a = H[_H0, 1]
+        b = np.int64(partner[a])
         ok, fa, fb, tick = _check(a, b, pos, Q, seam, wedge, faces, face_alive, vstart, vcount,
                                   ref_face, ref_corner, blocked, boundary, mark, tick,
                                   flip_cos, tmpq, newp, wv_seen, ww_seen)  # fmt: skip
@@ -866,6 +813,7 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
             else:
                 partner[a] = cand[found]
                 bestkey[a] = ckey[found]
+                partner2[a] = -1
                 kbuf[0] = ckey[found]
                 size = _hset(H, hpos, size, a, kbits[0])
             continue
@@ -933,6 +881,7 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
         ncollapse += 1
         size = _hremove(H, hpos, size, v)
         partner[v] = -1
+        partner2[v] = -1
         # ---- new keys: u's edges, and neighbours whose best edge changed ----
         tick += 1
         nn, nbr = _neighbours(u, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
@@ -942,43 +891,78 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
                 w = nbr[t]
                 seam[w] = _is_seam(w, faces, face_alive, wedge, vstart, vcount, ref_face,
                                    ref_corner)  # fmt: skip
+        # Each vertex keeps its two cheapest edges (the second exact or unknown,
+        # partner2 = -1): a neighbour whose best edge went with the collapse needs
+        # a full re-score only when its second best is unknown or went too.
         best = np.inf
         bp = -1
+        best2 = np.inf
+        bp2 = -1
         for t in range(nn):
             w = nbr[t]
             if blocked[w] or blocked[u]:
                 continue
             k = _edge_key(Q, pos, sal, seam, u, w, cq, cs, tmpq2, tmpp)
             if k < best:
+                best2 = best
+                bp2 = bp
                 best = k
                 bp = w
+            elif k < best2:
+                best2 = k
+                bp2 = w
             pw = partner[w]
+            q2 = partner2[w]
             if pw == a or pw == b or pw < 0:
+                if pw >= 0 and q2 >= 0 and q2 != a and q2 != b:
+                    if k < key2[w]:
+                        partner[w] = u  # the second best stays exact
+                        bestkey[w] = k
+                    else:
+                        partner[w] = q2
+                        bestkey[w] = key2[w]
+                        partner2[w] = -1
+                    kbuf[0] = bestkey[w]
+                    size = _hset(H, hpos, size, w, kbits[0])
+                    continue
                 tick += 1
-                kw, pw2, nbr2 = _best_edge(w, pos, Q, sal, seam, faces, face_alive, vstart, vcount,
-                                           ref_face, blocked, mark, tick, nbr2, cq, cs,
-                                           tmpq2, tmpp)  # fmt: skip
+                kw, pw2, kw2, qw2, nbr2 = _best_two(w, pos, Q, sal, seam, faces, face_alive,
+                                                    vstart, vcount, ref_face, blocked, mark,
+                                                    tick, nbr2, cq, cs, tmpq2, tmpp)  # fmt: skip
                 if pw2 < 0:
                     size = _hremove(H, hpos, size, w)
                     partner[w] = -1
+                    partner2[w] = -1
                 else:
                     partner[w] = pw2
                     bestkey[w] = kw
+                    partner2[w] = qw2
+                    key2[w] = kw2
                     kbuf[0] = kw
-                    size = _hlower(H, hpos, size, w, kbits[0])
+                    size = _hset(H, hpos, size, w, kbits[0])
             elif k < bestkey[w]:
+                partner2[w] = pw  # the old best is now exactly the second
+                key2[w] = bestkey[w]
                 partner[w] = u
                 bestkey[w] = k
                 kbuf[0] = k
-                size = _hlower(H, hpos, size, w, kbits[0])
+                size = _hset(H, hpos, size, w, kbits[0])
+            elif q2 == a or q2 == b:
+                partner2[w] = -1
+            elif q2 >= 0 and k < key2[w]:
+                partner2[w] = u
+                key2[w] = k
         if bp < 0:
             size = _hremove(H, hpos, size, u)
             partner[u] = -1
+            partner2[u] = -1
         else:
             partner[u] = bp
             bestkey[u] = best
+            partner2[u] = bp2
+            key2[u] = best2
             kbuf[0] = best
-            size = _hlower(H, hpos, size, u, kbits[0])
+            size = _hset(H, hpos, size, u, kbits[0])
     state[0] = size
     state[1] = nfaces
     state[2] = ref_used
@@ -1018,7 +1002,6 @@ def collapse(
     boundary_weight: float = 1000.0,
     flip_cos: float = FLIP_COS,
     wedges: np.ndarray | None = None,
-    batch: int = 0,
     progress: Progress = null_progress,
 ) -> list[EngineResult]:
     """Run the QEM edge-collapse engine down to each face-count target in turn.
@@ -1055,10 +1038,6 @@ def collapse(
         along a seam edge onto an endpoint, never between two seam corners;
         seam edges get constraint planes like boundaries. Output corners keep
         their wedges (``EngineResult.wedges``).
-    batch : int
-        0 (default): strict greedy order. Otherwise collapses are taken in
-        batches of about this many heap entries whose keys lie within a factor
-        1 + δ of the cheapest, in memory (space-filling-curve) order (see Notes).
     progress : callable
 
     Returns
@@ -1098,6 +1077,15 @@ def collapse(
     edge). Measured on igea (269K faces → 10 %), stale pops of the lazy heap
     (≈ 9 per collapse, each a full sift through ~1.2M entries) were most of the
     run time; the per-vertex heap pops the global cheapest edge all the same.
+    Each vertex also keeps its second-cheapest edge, exact or marked unknown
+    (its key can only be trusted while neither its own edges nor that partner's
+    quadric changed, and the update rules keep it exact or drop it): a neighbour
+    whose best edge went with the collapse takes the better of its second best
+    and the new edge instead of re-scoring all its edges. Per collapse on igea
+    (269K faces → 10 %): 7.1 edges re-scored around the new vertex plus 2.3 full
+    re-scores of a neighbour (~6.5 edges each) before; most of the full re-scores
+    now go. Measured in one process on the quiet machine, saliency-weighted at
+    1.07M faces → 10 %: 3.78 s → 3.41 s of CPU (fast-simplification 1.44 s).
     When a vertex's best edge fails a validity test, the vertex is re-keyed with
     its cheapest edge that passes, or leaves the heap until a collapse next to
     it; if the heap runs dry before the target, it is rebuilt from all live
@@ -1107,8 +1095,9 @@ def collapse(
     Memory layout (measured on igea subdivided to 1.07M faces → 10 %, shared
     2-core machine; each change against the previous in one process): the
     initial heap scores each edge once for both endpoints (heap build 0.49 →
-    0.31 s); position, quadric, saliency, best key and partner of a vertex share
-    one 128-byte row (−5 to −10 %); faces and refs are int32 (−7 %); vertices
+    0.31 s); position, quadric, both best keys and both partners (int32) of a
+    vertex share one 128-byte row (−5 to −10 %; saliency, read only by the
+    blended key, lives apart); faces and refs are int32 (−7 %); vertices
     and faces are worked on in Morton order and mapped back (−8 %). Together the
     engine went from ~3.8 s to ~3.1 s of CPU there (fast-simplification: ~1.5 s).
     The per-collapse cost is memory latency: ~3 µs on a cache-sized mesh,
@@ -1117,7 +1106,15 @@ def collapse(
     vanished (re-scored at their next pop instead of at once) was ~5 % slower —
     the eager re-score reads a neighbourhood that the collapse just brought into
     cache — and a two-tier queue (small heap below a threshold plus an unordered
-    pool) did not help, as heap sifts are not the bottleneck.
+    pool) did not help, as heap sifts are not the bottleneck. Two more, measured
+    and dropped (quiet machine, 1.07M and 269K faces): a lazy increase-key
+    (leave a raised key's node in place as a lower bound, re-sift it when it
+    surfaces: 2.7 stale pops per collapse) was ~3 % slower; taking collapses in
+    batches of heap entries within a factor 1.25 of the cheapest key, sorted by
+    memory address for locality, gained ≤ 5 % at 269K with equal error, and
+    only wider windows (unbounded factor) gained more (−27 to −36 %) at up to
+    +15 % error at 1 % of the faces. The one-pass quadric build below saves
+    77 MB of temporaries at 1M faces but no time.
     """
     pos0 = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     n = len(pos0)
@@ -1166,6 +1163,8 @@ def collapse(
         wedge_w = np.zeros((1, 3), dtype=np.int64)
         seam = np.zeros(n, dtype=bool)
     has_seams = bool(seam.any())
+    if not has_seams:
+        seam = np.zeros(0, dtype=bool)
 
     # Key = cq·q + cs·s (Eq. 7 rearranged, see workers.simplify.guided.simplify_blended).
     # Quadrics are area-weighted, so q ≈ mean face area × Σ squared distances;
@@ -1188,9 +1187,9 @@ def collapse(
     # saliency, best key, partner) share one 128-byte row, so scoring an edge
     # touches two cache lines per endpoint instead of one or two per array
     # (measured ~10 % faster on a 328K-face sphere). The kernels see strided views.
-    rows[:, 13] = sal
-    pos, Q, sal, bestkey = rows[:, 0:3], rows[:, 3:13], rows[:, 13], rows[:, 14]
-    partner = rows.view(np.int64)[:, 15]
+    pos, Q, key2, bestkey = rows[:, 0:3], rows[:, 3:13], rows[:, 13], rows[:, 14]
+    partner, partner2 = rows.view(np.int32)[:, 30], rows.view(np.int32)[:, 31]
+    sal = np.ascontiguousarray(sal)
     bestkey[:] = np.inf
     partner[:] = -1
     H = np.empty((n + _H0 + 1, 2), dtype=np.int64)
@@ -1199,7 +1198,7 @@ def collapse(
     def heap_from_scratch() -> int:
         return _rebuild_heap(
             pos, Q, sal, seam, faces_w, face_alive, vstart, vcount, ref_face, alive, blocked,
-            bestkey, partner, H, hpos, cq, cs,
+            bestkey, partner, key2, partner2, H, hpos, cq, cs,
         )  # fmt: skip
 
     progress(0.1, "edge heap")
@@ -1212,8 +1211,8 @@ def collapse(
         while True:
             code = _run(
                 pos, Q, sal, seam, wedge_w, faces_w, face_alive, vstart, vcount, ref_face,
-                ref_corner, alive, blocked, boundary, parent, bestkey, partner, H, hpos,
-                state, max(int(target), 0), cq, cs, float(flip_cos), int(batch), has_seams,
+                ref_corner, alive, blocked, boundary, parent, bestkey, partner, key2, partner2,
+                H, hpos, state, max(int(target), 0), cq, cs, float(flip_cos), has_seams,
             )  # fmt: skip
             if code == _DONE:
                 break

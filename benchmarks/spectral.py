@@ -5,11 +5,18 @@ Each run is a fresh subprocess (peak RSS per run: ``ru_maxrss`` of the whole pro
 ``progress`` reports (the time from one stage's first report to the next stage's):
 simplify (fast-simplification QEM to ``proxy_vertices``), smoothing bank (Eq. 10–11,
 17), spectra (ten eigendecompositions and Eq. 6–9), map (k-d tree, Laplacian
-smoothing on the full mesh), log. The peer is ``_reference_compute``: the same
-equations written straightforwardly (dense matrices, the full products of Eq. 9,
-loops, brute-force nearest point); it is run where it finishes in reasonable time and
-its output is compared (max |Δ|). Paper: Table I (dual core 2.4 GHz, 4 GB; QSlim +
-"saliency detection").
+smoothing on the full mesh), log. Three implementations of the same equations:
+
+- ``new``: the defaults (tridiagonal reduction without forming B; float32 above
+  1,000 proxy vertices; see ``compute``'s Notes);
+- ``f64-full``: the previous fast path (float64, LAPACK syevd forming B), i.e.
+  ``Params(precision="float64", eigensolver="full")``;
+- ``reference``: ``_reference_compute``, the equations written straightforwardly
+  (dense matrices, the full products of Eq. 9, loops, brute-force nearest point);
+  run on the 10K mesh only.
+
+Outputs are compared with the f64-full map (max |Δ| and Pearson r). Paper: Table I
+(dual core 2.4 GHz, 4 GB; QSlim + "saliency detection").
 
 Inputs (../shared/data, never copied into the repository):
 
@@ -22,7 +29,7 @@ Inputs (../shared/data, never copied into the repository):
 Targets on a 2-core machine: ≤ 3 s at ~100K vertices, ≤ 30 s at ~1M, ≤ 2 GB.
 
 Usage: ``.venv/bin/python benchmarks/spectral.py [--repeats 1] [--proxy 2000 1000]
-[--no-reference]``
+[--no-reference] [--no-previous] [--only rocker-arm igea igea-1M]``
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ PAPER = [  # Table I: model, vertices, simplification s, saliency detection s
     ("Dragon", "3.6M", 221.3, 43.2),
     ("Lucy", "14M", 1023.8, 56.1),
 ]
+KINDS = {"new": {}, "f64-full": {"precision": "float64", "eigensolver": "full"}}
 STAGES = ("simplify", "smoothing bank", "spectra", "map to mesh", "log")
 
 
@@ -69,7 +77,7 @@ def worker(name: str, proxy: int, kind: str, repeats: int, out: str) -> None:
     from workers.saliency.spectral import Params, _reference_compute, compute
 
     mesh = load(name)
-    params = Params(proxy_vertices=proxy)
+    params = Params(proxy_vertices=proxy, **KINDS.get(kind, {}))
     before = rss_mb()
     runs = []
     for _ in range(repeats):
@@ -79,7 +87,7 @@ def worker(name: str, proxy: int, kind: str, repeats: int, out: str) -> None:
             marks.append((time.perf_counter(), stage))
 
         t0 = time.perf_counter()
-        if kind == "fast":
+        if kind in KINDS:
             s = compute(mesh, params, mark)
         else:
             s = _reference_compute(mesh, params)
@@ -108,6 +116,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--proxy", type=int, nargs="+", default=[2000, 1000])
     ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--no-previous", action="store_true", help="skip the f64-full path")
     ap.add_argument("--only", nargs="*", choices=list(INPUTS), default=list(INPUTS))
     ap.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     ap.add_argument("--prepare", nargs="+", help=argparse.SUPPRESS)
@@ -131,31 +140,37 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.only:
             for proxy in a.proxy:
-                r = run("--worker", name, str(proxy), "fast", str(a.repeats),
-                        f"{tmp}/{name}-{proxy}.npy")
-                row = {"mesh": name, "m": proxy, **r}
+                kinds = ["new"] if a.no_previous else ["new", "f64-full"]
                 if not a.no_reference and name == "rocker-arm" and proxy == a.proxy[0]:
-                    ref = run("--worker", name, str(proxy), "reference", "1",
-                              f"{tmp}/{name}-{proxy}-ref.npy")
-                    d = np.abs(np.load(f"{tmp}/{name}-{proxy}.npy")
-                               - np.load(f"{tmp}/{name}-{proxy}-ref.npy")).max()
-                    row.update(ref_s=ref["total"], ref_rss=ref["rss_peak"], max_diff=float(d))
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+                    kinds.append("reference")
+                maps = {}
+                for kind in kinds:
+                    out = f"{tmp}/{name}-{proxy}-{kind}.npy"
+                    load_start = os.getloadavg()[0]
+                    r = run("--worker", name, str(proxy), kind, str(a.repeats), out)
+                    maps[kind] = np.load(out)
+                    row = {"mesh": name, "m": proxy, "kind": kind, "load": load_start, **r}
+                    rows.append(row)
+                base = maps.get("f64-full")
+                for row in rows[-len(kinds):]:
+                    if base is not None and row["kind"] != "f64-full":
+                        own = maps[row["kind"]]
+                        row["max_diff"] = float(np.abs(own - base).max())
+                        row["r"] = float(np.corrcoef(own, base)[0, 1])
+                    print(json.dumps(row), flush=True)
     print()
-    hdr = (f"{'mesh':<11}{'vertices':>10}{'m':>6}" + "".join(f"{s[:9]:>10}" for s in STAGES)
-           + f"{'total s':>9}{'ref s':>8}{'ref/fast':>9}{'peak MB':>9}{'ΔMB':>6}{'max|Δ|':>9}")
+    hdr = (f"{'mesh':<10}{'vertices':>10}{'m':>6} {'path':<10}{'load':>5}"
+           + "".join(f"{s[:9]:>10}" for s in STAGES)
+           + f"{'total s':>9}{'peak MB':>9}{'ΔMB':>6}{'max|Δ|':>9}{'r':>9}")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         st = "".join(f"{r['stages'][s]:>10.2f}" for s in STAGES)
-        if "ref_s" in r:
-            ref = f"{r['ref_s']:>8.1f}{r['ref_s'] / r['total']:>8.1f}×"
-        else:
-            ref = f"{'—':>8}{'—':>9}"
-        diff = f"{r['max_diff']:>9.1e}" if "max_diff" in r else f"{'—':>9}"
-        print(f"{r['mesh']:<11}{r['n']:>10,}{r['m']:>6}{st}{r['total']:>9.2f}{ref}"
-              f"{r['rss_peak']:>9.0f}{r['rss_peak'] - r['rss_before']:>6.0f}{diff}")
+        diff = f"{r['max_diff']:>9.1e}{r['r']:>9.5f}" if "max_diff" in r else f"{'—':>9}{'—':>9}"
+        print(f"{r['mesh']:<10}{r['n']:>10,}{r['m']:>6} {r['kind']:<10}{r['load']:>5.1f}{st}"
+              f"{r['total']:>9.2f}{r['rss_peak']:>9.0f}{r['rss_peak'] - r['rss_before']:>6.0f}"
+              f"{diff}")
+    print("(reference: stages not reported, all under 'other'; max|Δ|, r against f64-full)")
     print("\nPaper, Table I (Core 2 Duo 2.4 GHz, 4 GB): model, vertices, QSlim s, saliency s")
     for model, nv, simp, sal in PAPER:
         print(f"  {model:<8}{nv:>6}{simp:>9.1f}{sal:>8.1f}   total {simp + sal:.1f}")

@@ -16,11 +16,13 @@ from workers.saliency.spectral import (
     Params,
     _reference_compute,
     compute,
+    decomposition_precision,
     dynamic_scale,
     moving_average,
     proxy_saliency,
     smoothing_bank,
     smoothing_iterations,
+    spectral_filter,
     spectral_saliency,
     spectral_weights,
 )
@@ -99,6 +101,7 @@ def test_optimised_path_equals_the_straightforward_dense_implementation(params, 
     mesh = bumped_sphere(subdivisions=3 if mesh_kind == "proxy" else 2)  # 642 / 162 vertices
     proxy = build_proxy(mesh.vertices, mesh.faces, params.proxy_vertices)
     assert proxy.identity == (mesh_kind == "identity")
+    assert decomposition_precision(len(proxy.vertices), params) == "float64"
     fast = compute(mesh, params)
     slow = _reference_compute(mesh, params)
     assert np.ptp(fast) == pytest.approx(1.0)
@@ -121,6 +124,38 @@ def test_row_sum_of_eq9_is_b_r_bt_applied_to_ones(small_creature):
     d = w_raw.sum(axis=1)
     full = (b @ np.diag(g) @ b.T @ (w_raw / d[:, None])).sum(axis=1)
     np.testing.assert_allclose(spectral_saliency(proxy.vertices, edges), full, atol=1e-10)
+
+
+def test_tridiagonal_path_equals_the_full_eigendecomposition():
+    # B R Bᵀ rhs without forming B (sytrd + stevd + reflectors) vs syevd forming B.
+    mesh = creature(subdivisions=3)  # 642 vertices
+    edges = unique_edges(mesh.faces)
+    lap, degree = normalised_laplacian_dense(mesh.vertices, edges, len(mesh.vertices))
+    for rhs in (np.ones(len(lap)), degree):
+        full = spectral_filter(lap.copy(), rhs, 9, "full")
+        tri = spectral_filter(lap.copy(), rhs, 9, "tridiagonal")
+        np.testing.assert_allclose(tri, full, rtol=0, atol=1e-10 * np.abs(full).max())
+        single = spectral_filter(lap.astype(np.float32), rhs, 9, "tridiagonal")
+        assert pearson(single - 1, full - 1) > 0.999
+
+
+def test_float32_maps_match_float64_on_a_2000_vertex_proxy():
+    # precision='auto' picks float32 here; its null/cluster tolerance keeps the
+    # float32 null mode (|λ| ~ 1e-7) out of the log spectrum.
+    mesh = creature(subdivisions=4)  # 2,562 vertices
+    proxy = build_proxy(mesh.vertices, mesh.faces, 2000)
+    assert 1900 < len(proxy.vertices) < 2100
+    assert decomposition_precision(len(proxy.vertices), Params()) == "float32"
+    assert decomposition_precision(1000, Params()) == "float64"
+    assert decomposition_precision(4000, Params(precision="float64")) == "float64"
+    double = compute(mesh, Params(precision="float64"))
+    single = compute(mesh, Params(precision="float32"))
+    assert pearson(single, double) >= 0.999
+
+
+def test_concurrent_decompositions_give_the_same_map(small_creature, small_creature_saliency):
+    both = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=2))
+    np.testing.assert_array_equal(both, small_creature_saliency)
 
 
 # --- the paper's properties ------------------------------------------------------------

@@ -56,13 +56,20 @@ def distance_weighted_adjacency(
 
 
 def normalised_laplacian_dense(
-    vertices: ArrayLike, edges: ArrayLike, n_vertices: int, min_length: float = 0.0
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    vertices: ArrayLike,
+    edges: ArrayLike,
+    n_vertices: int,
+    min_length: float = 0.0,
+    dtype: type = np.float64,
+) -> tuple[NDArray, NDArray[np.float64]]:
     """Dense I − D^{-1/2} W D^{-1/2} with W of :func:`distance_weighted_adjacency`.
+
+    The weights are computed in float64 and only the dense matrix is stored as
+    ``dtype`` (float32 halves its memory and the traffic of a decomposition).
 
     Returns
     -------
-    laplacian : (n, n) ndarray of float64
+    laplacian : (n, n) ndarray of ``dtype``
         Symmetric; eigenvalues in [0, 2], as many zeros as connected components.
         Similar to I − D^{-1} W (``D^{1/2} (I − D^{-1} W) D^{-1/2}``), the negated
         geometric Laplacian of Song et al. 2014 Eq. 4 with W row-normalised.
@@ -75,7 +82,7 @@ def normalised_laplacian_dense(
     w = 1.0 / np.maximum(lengths, min_length) ** 2
     degree = np.bincount(e[:, 0], w, n_vertices) + np.bincount(e[:, 1], w, n_vertices)
     inv_sqrt = np.divide(1.0, np.sqrt(degree), out=np.zeros_like(degree), where=degree > 0)
-    lap = np.zeros((n_vertices, n_vertices))
+    lap = np.zeros((n_vertices, n_vertices), dtype=dtype)
     off = -w * inv_sqrt[e[:, 0]] * inv_sqrt[e[:, 1]]
     lap[e[:, 0], e[:, 1]] = off
     lap[e[:, 1], e[:, 0]] = off

@@ -18,11 +18,16 @@ tests and ``benchmarks/spectral.py`` check the fast path against.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 import trimesh
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+from threadpoolctl import threadpool_limits
 
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
 from workers.geometry.laplacian import (
@@ -36,10 +41,14 @@ from workers.geometry.proxy import Proxy, build_proxy, map_to_full
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import Method, referenced_surface, register
 
-# An eigenvalue |λ| at or below this is a null mode (one per connected component).
-_NULL_TOL = 1e-9
-# Consecutive eigenvalues closer than this form one (numerically) degenerate cluster.
-_CLUSTER_TOL = 1e-9
+# An eigenvalue |λ| at or below this is a null mode (one per connected component), and
+# consecutive eigenvalues closer than this form one (numerically) degenerate cluster;
+# per precision of the decomposition. float32: |λ| errors measured ≤ 2e-6 on
+# 2,000-vertex proxies (the null mode at ~1e-7), ten times that as the tolerance;
+# the first non-null |λ| there is ~1e-3.
+_NULL_TOL = {"float64": 1e-9, "float32": 2e-5}
+# precision='auto' decomposes in float32 from this many proxy vertices on.
+_AUTO_FLOAT32_FROM = 1001
 # Edge lengths are clamped to this fraction of the diagonal (zero-length edges).
 _MIN_EDGE = 1e-9
 
@@ -132,6 +141,34 @@ class Params(BaseModel):
             "(0 = the paper's 1/‖p_i − p_j‖² unchanged; see Notes)."
         ),
     )
+    precision: str = Field(
+        default="auto",
+        pattern="^(auto|float64|float32)$",
+        description=(
+            "Arithmetic of the eigendecompositions: float32 is about twice as fast "
+            "(half the memory traffic) with |λ| errors ~1e-6; 'auto' = float32 for "
+            "proxies above 1,000 vertices, float64 below (see Notes)."
+        ),
+    )
+    eigensolver: str = Field(
+        default="tridiagonal",
+        pattern="^(tridiagonal|full)$",
+        description=(
+            "'tridiagonal': reduce L to tridiagonal form, take the tridiagonal's "
+            "eigenvectors and apply the reflectors to two vectors only (B is never "
+            "formed); 'full': LAPACK syevd, B formed. Same result to round-off."
+        ),
+    )
+    parallel_spectra: int = Field(
+        default=1,
+        ge=0,
+        le=16,
+        description=(
+            "How many of the ten decompositions run at once in threads, each with "
+            "single-threaded BLAS; 0 = one per CPU core. 1 measured as fast as 2 on the "
+            "shared 2-core machine (see Notes)."
+        ),
+    )
     log_floor: float = Field(
         default=1e-3,
         gt=0.0,
@@ -171,28 +208,84 @@ def moving_average(values: NDArray[np.float64], taps: int) -> NDArray[np.float64
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def spectral_weights(eigenvalues: NDArray[np.float64], taps: int) -> NDArray[np.float64]:
+def spectral_weights(
+    eigenvalues: NDArray[np.float64], taps: int, tolerance: float = _NULL_TOL["float64"]
+) -> NDArray[np.float64]:
     """exp(R(f)) for an ascending spectrum |λ_f| (Eq. 6–8), null modes → 1.
 
-    Degenerate clusters (consecutive eigenvalues within ``_CLUSTER_TOL``) get the mean
-    of their members' weights, so that S does not depend on the eigensolver's choice
-    of basis inside an eigenspace.
+    |λ| ≤ ``tolerance`` is a null mode. Degenerate clusters (consecutive eigenvalues
+    within ``tolerance``) get the mean of their members' weights, so that S does not
+    depend on the eigensolver's choice of basis inside an eigenspace.
     """
     lam = np.abs(np.asarray(eigenvalues, dtype=np.float64))
     g = np.ones(len(lam))
-    live = lam > _NULL_TOL
+    live = lam > tolerance
     if live.any():
         log_spectrum = np.log(lam[live])  # Eq. 6
         average = moving_average(log_spectrum, taps)  # Eq. 7
         irregularity = np.abs(log_spectrum - average)  # Eq. 8
         g[live] = np.exp(irregularity)  # R = Diag{exp(R(f))}
     if len(lam) > 1:
-        starts = np.concatenate([[True], np.diff(lam) > _CLUSTER_TOL])
+        starts = np.concatenate([[True], np.diff(lam) > tolerance])
         label = np.cumsum(starts) - 1
         sums = np.bincount(label, g)
         counts = np.bincount(label)
         g = (sums / counts)[label]
     return g
+
+
+def spectral_filter(
+    lap: NDArray, rhs: NDArray[np.float64], taps: int, solver: str = "tridiagonal"
+) -> NDArray[np.float64]:
+    """B R Bᵀ rhs for the symmetric L = B Λ Bᵀ, R = Diag{exp R(f)} of its spectrum.
+
+    Parameters
+    ----------
+    lap : (m, m) ndarray of float64 or float32
+        Symmetric; overwritten. Its dtype is the arithmetic of the decomposition.
+    rhs : (m,) ndarray
+    taps : int
+        n of the moving average (Eq. 7).
+    solver : {'tridiagonal', 'full'}
+
+    Returns
+    -------
+    (m,) ndarray of float64
+
+    Notes
+    -----
+    'full' is LAPACK syevd: Householder reduction L = Q T Qᵀ, divide and conquer on
+    T, and the back-transformation B = Q V that forms all m² entries of B (2m³ of
+    syevd's roughly 4–5m³ flops). Eq. 9 summed per row needs only B (R (Bᵀ rhs)) =
+    Q (V (R (Vᵀ (Qᵀ rhs)))), so 'tridiagonal' stops after the reduction (sytrd),
+    takes T's eigenpairs by divide and conquer (stevd; faster than MRRR/stemr on
+    these spectra, measured 1.2 vs 1.4 s in float64 and 0.56 vs 1.3 s in float32 at
+    m = 2,000 under load 4.3) and applies Q's reflectors to two vectors (ormqr)
+    instead of forming B. Same spectrum and same S to round-off.
+    """
+    precision = "float32" if lap.dtype == np.float32 else "float64"
+    tol = _NULL_TOL[precision]
+    m = len(lap)
+    if solver == "full" or m < 3:
+        lam, basis = scipy.linalg.eigh(lap, overwrite_a=True, check_finite=False, driver="evd")
+        g = spectral_weights(lam, taps, tol)
+        b = basis.astype(np.float64, copy=False)
+        return b @ (g * (b.T @ rhs))
+    sytrd, ormqr = scipy.linalg.lapack.get_lapack_funcs(("sytrd", "ormqr"), (lap,))
+    # Eq. 5 in two steps: L = Q T Qᵀ (Householder; lower storage, so Q = diag(1, Q′)
+    # with Q′ the QR-form product of the reflectors below the subdiagonal) ...
+    packed, diag, sub, tau, info = sytrd(lap, lower=1, lwork=64 * m, overwrite_a=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"sytrd failed (info={info})")
+    # ... and T = V Λ Vᵀ (divide and conquer, stevd).
+    lam, v = scipy.linalg.eigh_tridiagonal(diag, sub, lapack_driver="stevd", check_finite=False)
+    g = spectral_weights(lam, taps, tol).astype(lap.dtype)  # Eq. 6–8
+    reflectors = packed[1:, : m - 1]
+    y = np.asarray(rhs, dtype=lap.dtype).reshape(m, 1).copy()
+    y[1:] = ormqr("L", "T", reflectors, tau, y[1:], lwork=64, overwrite_c=1)[0]  # Qᵀ rhs
+    z = (v @ (g * (v.T @ y[:, 0]))).reshape(m, 1)
+    z[1:] = ormqr("L", "N", reflectors, tau, z[1:], lwork=64, overwrite_c=1)[0]  # Q z
+    return z[:, 0].astype(np.float64)
 
 
 def spectral_saliency(
@@ -201,6 +294,8 @@ def spectral_saliency(
     taps: int = 9,
     eq9_weights: str = "row_normalised",
     min_length: float = 0.0,
+    precision: str = "float64",
+    solver: str = "tridiagonal",
 ) -> NDArray[np.float64]:
     """Row sums of S = B R Bᵀ W (Song et al. 2014, Eq. 1–9) for one mesh.
 
@@ -215,6 +310,10 @@ def spectral_saliency(
         The W of Eq. 9 (see :class:`Params`).
     min_length : float
         Edge-length clamp.
+    precision : {'float64', 'float32'}
+        Arithmetic of the decomposition.
+    solver : {'tridiagonal', 'full'}
+        See :func:`spectral_filter`.
 
     Returns
     -------
@@ -228,14 +327,10 @@ def spectral_saliency(
     eigendecomposition instead of three m × m matrix products.
     """
     m = len(vertices)
-    lap, degree = normalised_laplacian_dense(vertices, edges, m, min_length)  # Eq. 1–4
-    # Eq. 5: L = B Λ Bᵀ (LAPACK syevd); eigenvalues ascending, |λ| ∈ [0, 2].
-    lam, basis = scipy.linalg.eigh(
-        lap, overwrite_a=True, check_finite=False, driver="evd"
-    )
-    g = spectral_weights(lam, taps)  # Eq. 6–8
+    dtype = np.float32 if precision == "float32" else np.float64
+    lap, degree = normalised_laplacian_dense(vertices, edges, m, min_length, dtype)  # Eq. 1–4
     ones = np.ones(m) if eq9_weights == "row_normalised" else degree  # W·1
-    return basis @ (g * (basis.T @ ones))  # Eq. 9 summed per row
+    return spectral_filter(lap, ones, taps, solver)  # Eq. 5–9 summed per row
 
 
 # ---------------------------------------------------------------------------------------
@@ -297,19 +392,38 @@ def proxy_saliency(
     progress(0.0, "smoothing bank")
     fixed, dynamic, _ = smoothing_bank(vertices, edges, diagonal, p)
     min_length = max(_MIN_EDGE * diagonal, p.min_edge_fraction * _mean_edge(vertices, edges))
-    total = np.zeros(len(vertices))
+    precision = decomposition_precision(len(vertices), p)
+    # A smoothing that changed nothing shares its spectrum.
+    unique = {x.tobytes(): x for pair in zip(fixed, dynamic, strict=True) for x in pair}
+
+    def one(positions):
+        return spectral_saliency(
+            positions, edges, p.average_taps, p.eq9_weights, min_length, precision,
+            p.eigensolver,
+        )
+
+    workers = p.parallel_spectra or os.cpu_count() or 1
     done: dict[bytes, NDArray[np.float64]] = {}
-    meshes = [x for pair in zip(fixed, dynamic, strict=True) for x in pair]
-    for idx, positions in enumerate(meshes):
-        key = positions.tobytes()
-        if key not in done:  # a smoothing that changed nothing shares its spectrum
-            done[key] = spectral_saliency(
-                positions, edges, p.average_taps, p.eq9_weights, min_length
-            )
-        progress((idx + 1) / len(meshes), f"spectrum {idx + 1}/{len(meshes)}")
+    progress(0.0, f"spectrum 0/{len(unique)}")
+    # Single-threaded BLAS in each of `workers` concurrent decompositions (LAPACK
+    # releases the GIL); see Notes of compute for the measurement.
+    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(workers) as pool:
+        for idx, (key, s) in enumerate(
+            zip(unique, pool.map(one, unique.values()), strict=True)
+        ):
+            done[key] = s
+            progress((idx + 1) / len(unique), f"spectrum {idx + 1}/{len(unique)}")
+    total = np.zeros(len(vertices))
     for a, b in zip(fixed, dynamic, strict=True):
         total += np.abs(done[b.tobytes()] - done[a.tobytes()])  # Eq. 19
     return total
+
+
+def decomposition_precision(m: int, p: Params) -> str:
+    """'float64' or 'float32' for an m-vertex proxy (``Params.precision``)."""
+    if p.precision != "auto":
+        return p.precision
+    return "float32" if m >= _AUTO_FLOAT32_FROM else "float64"
 
 
 def smoothing_iterations(n_full: int, n_proxy: int, p: Params) -> int:
@@ -462,15 +576,54 @@ def compute(
     the weights exp(R) of near-degenerate low modes, and so the mix of their
     eigenvectors in S, change with the tessellation. The alternative reading
     L = D − W (symmetric, as the paper says) with Eq. 9's W·1 = degrees was no
-    better (0.39; bump AUC 0.64–0.85).
+    better (0.39; bump AUC 0.64–0.85). Also tried (Pearson of the m = 1,000 and
+    2,000 maps: creature / armadillo / bunny; bump AUC at m = 500 / 1,000 / 2,000;
+    the defaults give 0.18 / 0.34 / 0.82; 0.51 / 0.85 / 0.39): an m-independent
+    floor on ε (0.4 mean edges of a uniform 1,000-vertex tessellation of the same
+    area) 0.44 / 0.39 / 0.91; 0.32 / 0.83 / 0.29; the same with the Eq. 3 length
+    clamp m-independent too 0.27 / 0.37 / 0.90; 0.74 / 0.70 / 0.32; replicate
+    padding of the moving average (Hou and Zhang's imfilter) 0.02 / 0.32 / 0.86;
+    0.23 / 0.84 / 0.66; that floor plus area-weighted Gaussian smoothing (Eq. 10
+    as a surface integral) 0.28 / 0.54 / 0.93; 0.17 / 0.99 / 0.64; un-normalised
+    W in Eq. 9 (``eq9_weights='distance'``) 0.40 / 0.41 / —; 0.67 / 0.86 / 0.87;
+    with the area floor 0.42 / 0.56 / —; 0.64 / 0.87 / 0.89; with the area floor
+    and area weights 0.46 / 0.66 / —; 0.70 / 0.95 / 0.91. None reaches 0.8; the
+    maps without the final log correlate no better (0.23 / 0.38), so the log is
+    not the amplifier.
 
-    Speed (same equations as :func:`_reference_compute`, equal to 1e-6 in the
-    tests): Eq. 9 summed per row as B (R (Bᵀ (W·1))) — two O(m²) products instead
-    of three O(m³) ones; sparse/k-d tree neighbourhoods; bank meshes that a
-    smoothing left unchanged share one decomposition; one mapping of the summed map
-    instead of five. What remains is ten dense symmetric eigendecompositions (LAPACK
-    syevd, O(m³)); float32 does not speed syevd up here, and eigenvalues alone do not
-    suffice (S needs every eigenvector whose exp(R) ≠ 1).
+    Speed (same equations as :func:`_reference_compute`; in float64 equal to it to
+    1e-6 in the tests): Eq. 9 summed per row as B (R (Bᵀ (W·1))) — two O(m²)
+    products instead of three O(m³) ones; sparse/k-d tree neighbourhoods; bank
+    meshes that a smoothing left unchanged share one decomposition; one mapping of
+    the summed map instead of five. What remains is ten dense symmetric
+    eigenproblems (O(m³)), made cheaper three ways:
+
+    - **B is never formed** (``eigensolver='tridiagonal'``, see
+      :func:`spectral_filter`): Householder reduction, divide and conquer on the
+      tridiagonal, reflectors applied to two vectors; syevd's back-transformation
+      (most of its flops) is skipped. Same S as syevd to ~1e-12 (float64).
+    - **float32** (``precision``; 'auto' = float32 for proxies of more than 1,000
+      vertices): half the memory traffic of the (memory-bound) reduction. |λ|
+      errors ≤ 2e-6 at m = 2,000 (the first non-null |λ| is ~1e-3), so the null
+      and degenerate-cluster tolerance is 2e-5 instead of 1e-9 (a float32 null
+      eigenvalue is ~1e-7 and, with the float64 tolerance, would enter the log with
+      a huge exp(R)). Maps in float32 vs float64: Pearson 0.99998 (max |Δ| 0.01) on
+      a 10K creature at m = 2,000, 0.99996 on rocker-arm, 0.9998 on igea. Below
+      1,000 vertices the cost is small and float64 keeps the 1e-6 equality with
+      the straightforward implementation.
+    - **Single-threaded BLAS.** On the shared 2-core machine OpenBLAS with two
+      threads was 1.1–3.5× *slower* than one (its threads spin while the other
+      core is busy); two decompositions at once in threads (``parallel_spectra=2``)
+      were no faster than one after the other (5.5–7.6 vs 5.2–6.6 s for four,
+      load 2.3–3.0), so the default is 1; on idle cores 2 may help.
+
+    Measured per decomposition at m = 2,000, single-threaded, load 4.3 (so about
+    4× an idle machine's times): syevd float64 5.2 s; reduction 2.2 s (float32
+    1.3 s) + tridiagonal D&C 1.2 s (float32 0.56 s). Whole method at m = 2,000
+    (``benchmarks/spectral.py``): igea (134K) 13.5 s vs 36.0 s for the float64
+    syevd path (load 3.0–3.2); rocker-arm (10K) 21.0 vs 59.9 s (load 2.7–3.0); 1M
+    vertices 27.9 s, 1.2 GB peak (load 2.8). On the loaded machine this is still
+    above the 3-s target at 100K; the ten decompositions remain the cost.
     """
     p = params
     progress(0.0, "validate")
@@ -507,7 +660,8 @@ def _reference_spectral_saliency(vertices, faces, p: Params, min_length: float):
     lam, B = np.linalg.eigh(L_sym)  # Eq. 5
     order = np.argsort(np.abs(lam), kind="stable")
     lam, B = np.abs(lam[order]), B[:, order]
-    live = [f for f in range(m) if lam[f] > _NULL_TOL]
+    tol = _NULL_TOL["float64"]
+    live = [f for f in range(m) if lam[f] > tol]
     Lg = {f: np.log(lam[f]) for f in live}  # Eq. 6
     half = p.average_taps // 2
     g = np.ones(m)
@@ -517,7 +671,7 @@ def _reference_spectral_saliency(vertices, faces, p: Params, min_length: float):
         g[f] = np.exp(abs(Lg[f] - avg))  # Eq. 8, R = Diag{exp R(f)}
     start = 0
     for f in range(1, m + 1):  # degenerate clusters share their mean weight
-        if f == m or lam[f] - lam[f - 1] > _CLUSTER_TOL:
+        if f == m or lam[f] - lam[f - 1] > tol:
             g[start:f] = g[start:f].mean()
             start = f
     W9 = W if p.eq9_weights == "row_normalised" else W_raw

@@ -8,8 +8,11 @@ Rows:
   peak at 4.7K vertices and growing as m², so several GB at 15K): Algorithm 1 exactly
   as printed on whole scipy.sparse matrices (float64, F⁽ʰ⁻¹⁾ L̂^(h−1) as h − 1 matrix
   products), then the same pooling and adjustment;
-- **default** (``Params()``): exact up to 8,000 vertices, above that the method on an
-  8,000-vertex vertex-clustering proxy mapped back with 10 smoothing rounds;
+- **default** (``Params()``): exact up to 8,000 vertices, above that the method on
+  three random coarsenings of the edge graph (multilevel matching to 5,000 clusters),
+  each mapped back, averaged and smoothed with 10 rounds;
+- **cluster** (``proxy_method="cluster"``): the same on an 8,000-vertex uniform
+  vertex-clustering proxy (the default before the graph coarsening);
 - **qem proxy** (``proxy_method="qem"``): the same with a fast-simplification proxy.
 
 Each run is a fresh subprocess, so memory is per run: "peak RSS" is the process's
@@ -21,7 +24,9 @@ local, 3.4 s pooling, 0.5 s global adjustment; quad-core 3.6 GHz i7).
 Inputs (real meshes from ../shared/data, never copied into the repository):
 
 - SHREC 2007 watertight 1 (human, 4,706 vertices) ~5K
-- SHREC 2007 watertight 24 (human, 15,246 vertices) ~15K — the paper's girl has 15.5K
+- SHREC 2007 watertight 24 (human, 15,246 vertices) ~15K
+- SHREC 2007 watertight 303 (bust, 15,516 vertices) ~15K — the paper's girl: its
+  neighbourhood sizes for h = 2 … 7 are the paper's 20, 70, 212, 551, 1235, 2443
 - Stanford bunny ``bun_zipper.ply`` (35,947 vertices) ~30K
 - igea (134,345 vertices) ~100K
 - igea Loop-subdivided once, midpoint-subdivided once (2.15M vertices) and simplified
@@ -56,6 +61,7 @@ OUT = Path(tempfile.gettempdir()) / "salience-bench-local-global"
 INPUTS = {
     "shrec-1": "~5K",
     "shrec-24": "~15K",
+    "shrec-303": "~15K",
     "bun_zipper": "~30K",
     "igea": "~100K",
     "igea-1M": "~1M",
@@ -133,7 +139,8 @@ def worker(name: str, mode: str) -> None:
     params = {
         "exact": Params(algorithm="exact"),
         "default": Params(),
-        "qem": Params(algorithm="proxy", proxy_method="qem"),
+        "cluster": Params(algorithm="proxy", proxy_method="cluster", proxy_vertices=8000),
+        "qem": Params(algorithm="proxy", proxy_method="qem", proxy_vertices=8000),
         "literal": Params(),
     }[mode]
     import trimesh
@@ -176,8 +183,9 @@ def main() -> None:
         return
     plan = {
         "shrec-1": ["exact", "literal"],
-        "shrec-24": ["exact", "default", "qem"],
-        "bun_zipper": ["exact", "default", "qem"],
+        "shrec-24": ["exact", "default", "cluster", "qem"],
+        "shrec-303": ["exact", "default", "cluster"],
+        "bun_zipper": ["exact", "default", "cluster", "qem"],
         "igea": ["default"],
         "igea-1M": ["default"],
     }
@@ -200,7 +208,7 @@ def main() -> None:
                 continue
             res[mode] = r
             corr = ""
-            if mode in ("default", "qem", "literal") and "exact" in res and r["n"] > 0:
+            if mode in ("default", "cluster", "qem", "literal") and "exact" in res and r["n"] > 0:
                 e = np.load(OUT / f"{name}-exact.npy")
                 s = np.load(OUT / f"{name}-{mode}.npy")
                 corr = f"{np.corrcoef(e, s)[0, 1]:.3f}"

@@ -16,7 +16,14 @@ from scipy.spatial.transform import Rotation
 from skimage.measure import marching_cubes
 
 from workers.geometry.connectivity import vertex_adjacency
-from workers.geometry.graph import ball, ball_sizes, graph_laplacian, ring_max
+from workers.geometry.graph import (
+    ball,
+    ball_sizes,
+    coarsen_graph,
+    coarsen_graphs,
+    graph_laplacian,
+    ring_max,
+)
 from workers.geometry.proxy import build_clustered_proxy
 from workers.mesh.errors import MeshError
 from workers.metrics.saliency_agreement import (
@@ -31,6 +38,7 @@ from workers.saliency.local_global import (
     compute,
     compute_details,
     global_distinctness,
+    graph_details,
     local_saliency,
     scale_radii,
 )
@@ -262,21 +270,73 @@ def test_clustered_proxy(small):
     assert build_clustered_proxy(v, f, len(v)).identity
 
 
+def test_coarsen_graph(small):
+    adjacency = vertex_adjacency(small.faces, len(small.vertices))
+    n = adjacency.shape[0]
+    labels, coarse = coarsen_graph(adjacency, 300)
+    assert coarse.shape == (300, 300) and labels.shape == (n,)
+    assert set(np.unique(labels)) == set(range(300))
+    # Clusters hold about the same number of vertices (n / 300 ≈ 6 here).
+    sizes = np.bincount(labels)
+    assert sizes.max() <= 2 * n / 300 and sizes.min() >= 1
+    # The coarse graph is the quotient: clusters adjacent iff an input edge joins them.
+    i, j = adjacency.nonzero()
+    keep = labels[i] != labels[j]
+    quotient = sp.csr_matrix(
+        (np.ones(keep.sum()), (labels[i][keep], labels[j][keep])), shape=(300, 300)
+    )
+    np.testing.assert_array_equal((quotient > 0).toarray(), coarse.toarray() > 0)
+    assert coarse.diagonal().sum() == 0 and set(np.unique(coarse.data)) == {1.0}
+    # Every cluster is connected in the input graph.
+    for c in range(0, 300, 37):
+        members = np.flatnonzero(labels == c)
+        sub = adjacency[members][:, members]
+        assert sp.csgraph.connected_components(sub, directed=False)[0] == 1
+    # Repeats sharing their first levels (down to 600 clusters) still differ at the end
+    # and are each a coarsening to the target.
+    (la, ca), (lb, cb) = coarsen_graphs(adjacency, 300, [0, 1], shared_factor=2.0)
+    assert ca.shape == cb.shape == (300, 300)
+    assert not np.array_equal(la, lb)
+    # A graph with at most the target count is its own coarsening.
+    same, full = coarsen_graph(adjacency, n)
+    np.testing.assert_array_equal(same, np.arange(n))
+    assert (full != adjacency).nnz == 0
+
+
 def test_proxy_path_follows_the_exact_path():
     mesh = implicit_bumpy_sphere(
         [((0, 0, 1), 0.5, 0.25), ((1, 0, 0), 0.3, 0.2), ((0, -1, -1), 0.4, 0.3)], res=44
     )
-    assert len(mesh.vertices) > 3500
+    n = len(mesh.vertices)
+    assert n > 3500
     exact = compute(mesh, Params(algorithm="exact"))
     proxy = compute(mesh, Params(algorithm="proxy", proxy_vertices=2000))
     auto = compute(mesh, Params(exact_max_vertices=1000, proxy_vertices=2000))
     np.testing.assert_array_equal(auto, proxy)
+    # A proxy as large as the mesh merges nothing: the exact result, bit for bit.
+    np.testing.assert_array_equal(
+        compute(mesh, Params(algorithm="proxy", proxy_vertices=n)), exact
+    )
+    cluster = compute(
+        mesh, Params(algorithm="proxy", proxy_vertices=2000, proxy_method="cluster")
+    )
     qem = compute(mesh, Params(algorithm="proxy", proxy_vertices=2000, proxy_method="qem"))
-    # The local stage reads only the connectivity, so the proxy's triangulation
-    # matters: an even-edged (clustered) proxy follows the exact map better than QEM's.
-    r_cluster = np.corrcoef(exact, proxy)[0, 1]
+    # The local stage reads only the connectivity: the graph coarsening keeps its ring
+    # growth and follows the exact map best (measured 0.87 here, 0.96–0.99 on SHREC
+    # meshes of 15K–35K vertices, see the Notes of compute); an even-edged (clustered)
+    # proxy less well (0.74), QEM's curvature-adaptive one least (0.44).
+    r_graph, r_cluster, r_qem = (np.corrcoef(exact, s)[0, 1] for s in (proxy, cluster, qem))
+    assert r_graph > 0.83
+    assert r_graph > r_cluster + 0.1
     assert r_cluster > 0.7
-    assert r_cluster > np.corrcoef(exact, qem)[0, 1] + 0.1
+    assert r_cluster > r_qem + 0.1
+
+
+def test_graph_details_equal_compute_details(small):
+    v, f = np.asarray(small.vertices), np.asarray(small.faces)
+    a = compute_details(v, f).combined
+    b = graph_details(v, vertex_adjacency(f, len(v))).combined
+    np.testing.assert_array_equal(a, b)
 
 
 def test_unreferenced_vertices_and_bad_input(small):
@@ -291,16 +351,20 @@ def test_unreferenced_vertices_and_bad_input(small):
     with pytest.raises(MeshError) as err:
         compute(trimesh.Trimesh(bad, small.faces, process=False), Params())
     assert err.value.code == "non_finite"
-    # A surface of zero area cannot be simplified: a clear error, not a crash.
+    # A surface of zero area cannot be clustered in space: a clear error, not a crash.
     line = np.zeros((3000, 3))
     line[:, 0] = np.arange(3000)
     strip = np.stack([np.arange(2998), np.arange(1, 2999), np.arange(2, 3000)], axis=1)
+    degenerate = trimesh.Trimesh(line, strip, process=False)
     with pytest.raises(MeshError) as err:
         compute(
-            trimesh.Trimesh(line, strip, process=False),
-            Params(exact_max_vertices=100, proxy_vertices=500),
+            degenerate,
+            Params(exact_max_vertices=100, proxy_vertices=500, proxy_method="cluster"),
         )
     assert err.value.code == "degenerate_mesh"
+    # The graph coarsening needs only the connectivity, like the exact path.
+    s = compute(degenerate, Params(exact_max_vertices=100, proxy_vertices=500))
+    assert np.isfinite(s).all() and s.max() == 1.0
 
 
 # Eq. 8–9 against values computed by hand.

@@ -171,4 +171,159 @@ def ring_max(values: ArrayLike, adjacency: sp.csr_matrix, radius: int) -> NDArra
     return x
 
 
-__all__ = ["ball", "ball_sizes", "graph_laplacian", "ring_max"]
+@numba.njit(cache=True)
+def _match_level(indptr, indices, data, weights, order, jitter, max_merges):
+    """One level of size-balanced heavy-edge matching: labels of the merged graph.
+
+    A vertex left without an unpaired neighbour joins its best neighbouring group
+    instead (so a level shrinks any connected graph by at least a third, stars too).
+    """
+    n = len(indptr) - 1
+    group = np.full(n, -1, dtype=np.int64)  # representative of each vertex's group
+    size = weights.copy()  # total weight of each representative's group
+    merges = 0
+    for rnd in range(2):
+        for u in order:
+            if merges >= max_merges:
+                break
+            if group[u] != -1:
+                continue
+            best = -1
+            best_score = -1.0
+            for p in range(indptr[u], indptr[u + 1]):
+                v = indices[p]
+                if v == u or (rnd == 0) == (group[v] != -1):
+                    continue
+                # Many shared edges (compact clusters) per unit of merged size (balanced
+                # vertex counts); the jitter breaks the ties of the first levels at random.
+                w_v = weights[v] if rnd == 0 else size[group[v]]
+                score = data[p] / (weights[u] * w_v) * (1.0 + 1e-6 * jitter[v])
+                if score > best_score:
+                    best_score = score
+                    best = v
+            if best >= 0:
+                rep = u if rnd == 0 else group[best]
+                group[u] = rep
+                group[best] = rep
+                size[rep] += weights[u] if rnd == 1 else weights[best]
+                merges += 1
+    labels = np.full(n, -1, dtype=np.int64)
+    k = 0
+    for u in range(n):
+        rep = group[u] if group[u] != -1 else u
+        if labels[rep] == -1:
+            labels[rep] = k
+            k += 1
+        labels[u] = labels[rep]
+    return labels, k
+
+
+def _coarsen(a, weights, labels, target, rng):
+    """Matching levels from the weighted graph ``a`` until ``target`` clusters remain."""
+    while a.shape[0] > target:
+        k_cur = a.shape[0]
+        a.sort_indices()
+        order = np.lexsort((rng.random(k_cur), weights)).astype(np.int64)
+        level, k = _match_level(
+            a.indptr.astype(np.int64),
+            a.indices.astype(np.int64),
+            a.data,
+            weights,
+            order,
+            rng.random(k_cur),
+            k_cur - target,
+        )
+        if k == k_cur:
+            break
+        p = sp.csr_matrix((np.ones(k_cur), (np.arange(k_cur), level)), shape=(k_cur, k))
+        a = (p.T @ a @ p).tocsr()  # edge counts between the merged clusters
+        a.setdiag(0.0)
+        a.eliminate_zeros()
+        weights = np.bincount(level, weights=weights, minlength=k)
+        labels = level[labels]
+    return a, weights, labels
+
+
+def _pattern(a: sp.csr_matrix) -> sp.csr_matrix:
+    coarse = sp.csr_matrix((np.ones(a.nnz), a.indices, a.indptr), shape=a.shape)
+    coarse.sort_indices()
+    return coarse
+
+
+def coarsen_graph(
+    adjacency: sp.csr_matrix, n_clusters: int, seed: int = 0
+) -> tuple[NDArray[np.int64], sp.csr_matrix]:
+    """Multilevel matching of the edge graph into ``n_clusters`` connected clusters.
+
+    Each level pairs every vertex with an unpaired neighbour (heavy-edge matching
+    weighted by cluster size, vertices of small clusters first), and the paired graph is
+    the quotient of the previous one, until ``n_clusters`` clusters remain. Clusters
+    then hold about the same number of *vertices* (not the same area), and two clusters
+    are adjacent when an edge of the input joins them, so hop distances and ball sizes
+    of the quotient graph are those of the input divided by about constant factors, on
+    dense and sparse parts of the mesh alike.
+
+    Parameters
+    ----------
+    adjacency : scipy.sparse.csr_matrix, shape (n, n)
+    n_clusters : int
+        Target count; graphs with at most this many vertices are returned as they are.
+        Fewer can result where no neighbour is left to pair (isolated vertices).
+    seed : int, optional
+        Random state of the visiting order and of tie-breaks.
+
+    Returns
+    -------
+    labels : (n,) int64
+        Cluster of each vertex, 0 … k − 1.
+    coarse : scipy.sparse.csr_matrix, shape (k, k)
+        0/1 adjacency of the clusters (zero diagonal, sorted indices).
+
+    References
+    ----------
+    .. [1] G. Karypis, V. Kumar. A fast and high quality multilevel scheme for
+       partitioning irregular graphs. SIAM J. Sci. Comput. 20(1), 1998 (heavy-edge
+       matching coarsening).
+    """
+    return coarsen_graphs(adjacency, n_clusters, [seed])[0]
+
+
+def coarsen_graphs(
+    adjacency: sp.csr_matrix, n_clusters: int, seeds, shared_factor: float = 4.0
+) -> list[tuple[NDArray[np.int64], sp.csr_matrix]]:
+    """Several :func:`coarsen_graph` results, one per seed, sharing their first levels.
+
+    The levels down to ``shared_factor · n_clusters`` clusters are computed once (with
+    the first seed), the rest once per seed. The first levels are the expensive ones on
+    a large graph, while the clusters' randomness that matters is that of the last ones
+    (a graph with at most ``shared_factor · n_clusters`` vertices shares nothing).
+
+    Returns
+    -------
+    list of (labels, coarse)
+        As :func:`coarsen_graph`, in the order of ``seeds``.
+    """
+    a = sp.csr_matrix(adjacency, dtype=np.float64)
+    n = a.shape[0]
+    target = max(1, int(n_clusters))
+    seeds = list(seeds)
+    shared = max(target, int(shared_factor * target))
+    base = (a, np.ones(n), np.arange(n, dtype=np.int64))
+    if n > shared:
+        base = _coarsen(*base, shared, np.random.default_rng(seeds[0]))
+    out = []
+    for seed in seeds:
+        rng = np.random.default_rng(seed if n <= shared else [seeds[0], seed])
+        c, _, labels = _coarsen(base[0].copy(), base[1], base[2], target, rng)
+        out.append((labels, _pattern(c)))
+    return out
+
+
+__all__ = [
+    "ball",
+    "ball_sizes",
+    "coarsen_graph",
+    "coarsen_graphs",
+    "graph_laplacian",
+    "ring_max",
+]

@@ -25,7 +25,9 @@ Three stages, as in the paper:
    neighbourhood by Eq. 6, and S = I + α S (Eq. 7).
 
 Large meshes are handled as the paper proposes (end of Sec. 5): compute on a
-simplified proxy and map the result back (:mod:`workers.geometry.proxy`).
+simplified proxy and map the result back. The default proxy is the edge graph coarsened
+by matching (:func:`workers.geometry.graph.coarsen_graphs`), because the local stage
+reads only the connectivity (see the Notes of :func:`compute`).
 """
 
 from __future__ import annotations
@@ -44,10 +46,15 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from workers.geometry.connectivity import vertex_adjacency
-from workers.geometry.graph import ball, ball_sizes, ring_max
+from workers.geometry.graph import ball, ball_sizes, coarsen_graphs, ring_max
 from workers.geometry.measures import bounding_box_diagonal
 from workers.geometry.normalisation import minmax_normalise
-from workers.geometry.proxy import build_clustered_proxy, build_proxy, map_to_full
+from workers.geometry.proxy import (
+    build_clustered_proxy,
+    build_proxy,
+    laplacian_smooth,
+    map_to_full,
+)
 from workers.mesh.errors import MeshError
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import Method, referenced_surface, register
@@ -131,8 +138,9 @@ class Params(BaseModel):
         default="auto",
         description=(
             "'exact' runs Algorithm 1 on the mesh itself (cost grows with the square of "
-            "the vertex count); 'proxy' computes on a QEM-simplified proxy of about "
-            "proxy_vertices vertices and maps the map back (paper, end of Sec. 5); "
+            "the vertex count); 'proxy' computes on a proxy of about proxy_vertices "
+            "vertices (built by proxy_method) and maps the map back (paper, end of "
+            "Sec. 5); "
             "'auto' is exact up to exact_max_vertices and proxy above."
         ),
     )
@@ -142,17 +150,34 @@ class Params(BaseModel):
         description="Largest vertex count for which algorithm='auto' uses the exact path.",
     )
     proxy_vertices: int = Field(
-        default=8_000,
+        default=5_000,
         ge=100,
         le=100_000,
-        description="Vertex count of the simplified proxy.",
-    )
-    proxy_method: Literal["cluster", "qem"] = Field(
-        default="cluster",
         description=(
-            "How the proxy is simplified: 'cluster' = uniform vertex clustering (even "
-            "edge lengths, what the connectivity-only local stage needs), 'qem' = "
-            "fast-simplification QEM (dense where the surface bends)."
+            "Vertex count of the simplified proxy (clusters of the graph coarsening). "
+            "5,000 with proxy_repeats = 3 costs about as much as one 8,000-vertex proxy "
+            "(Algorithm 1 costs ~m²) and follows the exact map better; 'cluster' and "
+            "'qem' were measured at 8,000 (pass it explicitly)."
+        ),
+    )
+    proxy_repeats: int = Field(
+        default=3,
+        ge=1,
+        le=16,
+        description=(
+            "proxy_method='graph' only: number of independent random coarsenings whose "
+            "mapped maps are averaged (the proxy's error is mostly the randomness of "
+            "its clusters, which averaging reduces)."
+        ),
+    )
+    proxy_method: Literal["graph", "cluster", "qem"] = Field(
+        default="graph",
+        description=(
+            "How the proxy is built: 'graph' = multilevel matching of the edge graph "
+            "(clusters of about equal vertex count, so ring growth, which is all the "
+            "connectivity-only local stage reads, is kept up to a constant factor), "
+            "'cluster' = uniform vertex clustering in space (even edge lengths), "
+            "'qem' = fast-simplification QEM (dense where the surface bends)."
         ),
     )
     smoothing_iterations: int = Field(
@@ -558,8 +583,22 @@ def compute_details(
     Returns every intermediate (local saliency, pooled sets, feature points, global
     distinctness, S = I + αS before the final [0, 1] rescaling).
     """
-    p = params or Params()
     adjacency = vertex_adjacency(faces, len(vertices))
+    return graph_details(vertices, adjacency, params, progress)
+
+
+def graph_details(
+    vertices: NDArray[np.float64],
+    adjacency: sp.csr_matrix,
+    params: Params | None = None,
+    progress: Progress = null_progress,
+) -> Details:
+    """:func:`compute_details` on a vertex graph with positions (no faces needed).
+
+    Every stage reads only the adjacency and the positions: Algorithm 1 and the ring
+    neighbourhoods the adjacency, k-means and Eq. 6 the positions.
+    """
+    p = params or Params()
     local = local_saliency(adjacency, p, scaled(progress, 0.0, 0.8))
     progress(0.8, "pooling")
     locally_salient, layer3, features = pool_feature_points(vertices, adjacency, local, p)
@@ -568,6 +607,39 @@ def compute_details(
     g = propagate(vertices, adjacency, features, distinctness, local.feature_radius, p)
     combined = local.saliency + p.alpha * g  # Eq. 7
     return Details(local, locally_salient, layer3, features, distinctness, g, combined)
+
+
+def _graph_proxy(
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    params: Params,
+    progress: Progress,
+) -> NDArray[np.float64]:
+    """The method on matching-coarsened edge graphs, mapped back and averaged.
+
+    ``proxy_repeats`` coarsenings with seeds ``seed``, ``seed + 1``, … (each a different
+    random matching; on a graph above 4 · proxy_vertices vertices they share the levels
+    down to that size), each run through the whole method; the mean of their S, mapped
+    to the full mesh, is smoothed there.
+    """
+    adjacency = vertex_adjacency(faces, len(vertices))
+    total = np.zeros(len(vertices))
+    repeats = params.proxy_repeats
+    seeds = [params.seed + k for k in range(repeats)]
+    coarsenings = coarsen_graphs(adjacency, params.proxy_vertices, seeds)
+    for k, (labels, coarse) in enumerate(coarsenings):
+        counts = np.bincount(labels).astype(np.float64)
+        # Each cluster sits at the mean of its vertices (positions serve k-means, Eq. 6).
+        centres = np.stack(
+            [np.bincount(labels, weights=vertices[:, i]) / counts for i in range(3)], axis=1
+        )
+        part = scaled(progress, 0.05 + 0.85 * k / repeats, 0.05 + 0.85 * (k + 1) / repeats)
+        s_proxy = graph_details(centres, coarse, params, part).combined
+        if coarse.shape[0] == len(vertices):  # nothing was merged: the exact result
+            return s_proxy
+        total += s_proxy[labels]
+    progress(0.9, "map to full mesh")
+    return laplacian_smooth(total / repeats, adjacency, params.smoothing_iterations)
 
 
 def compute(
@@ -643,23 +715,52 @@ def compute(
       default settings α S changes I by a few percent of its range, as Fig. 4(c–d)
       shows for α = 0.005.
     - **Large meshes** (``algorithm='auto'`` above ``exact_max_vertices`` = 8,000
-      vertices): the whole method runs on a proxy of ``proxy_vertices`` = 8,000
-      vertices and every vertex takes the value of the proxy vertex it was merged into,
-      followed by ``smoothing_iterations`` = 10 rounds of Laplacian smoothing
-      (:mod:`workers.geometry.proxy`, shared with the spectral method). The paper only
-      says "the simplified mesh"; because the local stage reads only the connectivity,
-      the proxy is built by uniform vertex clustering (even edge lengths, like the
-      scanned and remeshed inputs the method expects) rather than QEM, whose
-      curvature-adaptive density the graph Laplacian reads as saliency: against the
-      exact map the clustered proxy correlates r ≈ 0.81 on SHREC 24 (15K → 5K) and
-      0.73 on a 4K test sphere (→ 2K), QEM 0.64 and 0.43 (``proxy_method='qem'``).
-      An 8,000-vertex proxy (the default: the largest whose exact run keeps 100K
-      vertices under ~3 s on 2 cores) gives 0.87 on SHREC 24 and 0.95 on the 35K
-      Stanford bunny (5,000: 0.81 / 0.93). They do not reach 0.95 in general: the
-      smallest scales (D⁽¹⁾, a 2-ring) are triangulation noise that no other
-      triangulation reproduces (r ≈ 0.1 between proxy and full).
-      The stop test is relative to m, so the proxy's scales cover about the same
-      fractions of the surface (H differs: 5 at 5K vs 7 at 15K).
+      vertices): the whole method runs on a proxy and is mapped back (the paper says
+      only "the simplified mesh", end of Sec. 5). Which proxy follows from what the
+      local stage reads: the connectivity alone, and mostly at its coarsest scales.
+      D⁽ʰ⁻¹⁾ is a row sum over the ball of R_h rings, so it grows with the ball size
+      (SHREC 24, 15K vertices: means 12, 63, 213, 565, 1,270, 2,490 for h = 2 … 7) and
+      𝓘 is the last two scales' map: leaving D⁽¹⁾ out of the sum changes nothing
+      (r = 1.000 with 𝓘), leaving D⁽⁶⁾ out gives r = 0.945. A proxy must therefore keep
+      the input graph's *ring growth* at large radii, not its geometry. The default
+      (``proxy_method='graph'``) coarsens the edge graph by size-balanced heavy-edge
+      matching (:func:`workers.geometry.graph.coarsen_graph`) into
+      ``proxy_vertices`` = 5,000 connected clusters of about equal vertex count
+      (adjacent when an input edge joins them, positions = member means); every
+      vertex takes its cluster's S. The matching is random, and its randomness is
+      most of the proxy's error: S is averaged over ``proxy_repeats`` = 3 coarsenings
+      (seeds ``seed`` … ``seed + 2``), then smoothed by ``smoothing_iterations`` = 10
+      Laplacian rounds on the full mesh (:mod:`workers.geometry.proxy`, the mapping of
+      Song et al. 2014). Three 5,000-cluster runs cost about one 8,000-vertex run
+      (Algorithm 1 costs ~m² at a fixed density; measured back to back on 2 loaded
+      cores: igea, 134K vertices, 6.47 s vs 6.39 s for the clustered 8,000 proxy;
+      igea-1M 18.5 s vs 14.2 s, the extra being the matching levels, of which the
+      three coarsenings share those down to 4 · proxy_vertices); the stop test is relative to m, so
+      the proxy's scales cover about the same fractions of the surface (H = 6 on the
+      proxies vs 7 on 15K meshes). Pearson r of S with the exact path (graph 5,000 × 3
+      / graph 8,000 × 1 / the former default, vertex clustering at 8,000): SHREC 24
+      (15,246 vertices) 0.961 / 0.942 / 0.871; SHREC 303 (15,516, the paper's girl:
+      its sizes are the paper's 20, 70, 212, 551, 1,235, 2,443) 0.959 / 0.935 / 0.770;
+      SHREC 22 (15,002) 0.962 / 0.960 / 0.886; SHREC 164 (14,509) 0.981 / 0.976 /
+      0.980; SHREC 387 (14,680) 0.992 / 0.989 / 0.983; SHREC 283 (24,484) 0.969 /
+      0.973 / 0.970; Stanford bunny (34,834) 0.968 / 0.972 / 0.954. On the coarsest
+      difference map alone (SHREC 24, one 8,000 proxy) r = 0.965 (graph) vs 0.910
+      (clustered). The clustered proxy (``'cluster'``: even edge lengths) loses where
+      the input's vertex density varies, because a ring count of the input is a
+      density-weighted area: the per-vertex mean edge length varies by a coefficient
+      of variation of 0.66 / 0.42 / 0.68 on SHREC 24 / 303 / 22 (clustered 0.77–0.89)
+      and of 0.07–0.11 on the other four (clustered 0.95–0.98). QEM (``'qem'``, dense
+      where the surface bends) is worse (SHREC 24 / bunny at 8,000: 0.733 / 0.896;
+      0.64 on SHREC 24 at 5,000). Other sizes are
+      not monotone, because H and hence the last scale's surface fraction jump with
+      m: graph 12,000 × 1 gave
+      0.940 / 0.910 (SHREC 24 / 303), 10,000 × 1 0.947 / 0.926, 6,000 × 2 0.905 /
+      0.942, 4,000 × 4 ≥ 0.954 on all seven meshes. A hybrid that takes the fine
+      scales from the full mesh (cheap rows) and the coarse ones from the proxy does
+      not pay: exact D⁽¹⁾ … D⁽³⁾ with proxy coarse scales gives r(𝓘) = 0.968 vs 0.954
+      (one 8,000 graph proxy, SHREC 24); only the coarse scales, whose rows are the
+      expensive ones, matter. On small built meshes (the 3.9K marching-cubes sphere
+      of the tests, 2K proxy) agreement is lower (graph 0.87, clustered 0.74, QEM 0.44).
     - **Strength of the global term.** With α = 0.005, αS has ~5% of I's standard
       deviation (SHREC 24); on built spheres with eight identical bumps and one
       unlike them, the unlike bump's S/I rises ~0.4% more than the repeated ones' —
@@ -677,16 +778,19 @@ def compute(
         s = compute_details(v, f, params, scaled(progress, 0.0, 0.98)).combined
     else:
         progress(0.0, "proxy")
-        build = build_clustered_proxy if params.proxy_method == "cluster" else build_proxy
-        try:
-            proxy = build(v, f, params.proxy_vertices)
-        except ValueError as err:  # e.g. a surface of zero area
-            raise MeshError("degenerate_mesh", f"cannot build the proxy: {err}") from err
-        s_proxy = compute_details(
-            proxy.vertices, proxy.faces, params, scaled(progress, 0.05, 0.9)
-        ).combined
-        progress(0.9, "map to full mesh")
-        s = map_to_full(proxy, s_proxy, f, params.smoothing_iterations)
+        if params.proxy_method == "graph":
+            s = _graph_proxy(v, f, params, progress)
+        else:
+            build = build_clustered_proxy if params.proxy_method == "cluster" else build_proxy
+            try:
+                proxy = build(v, f, params.proxy_vertices)
+            except ValueError as err:  # e.g. a surface of zero area
+                raise MeshError("degenerate_mesh", f"cannot build the proxy: {err}") from err
+            s_proxy = compute_details(
+                proxy.vertices, proxy.faces, params, scaled(progress, 0.05, 0.9)
+            ).combined
+            progress(0.9, "map to full mesh")
+            s = map_to_full(proxy, s_proxy, f, params.smoothing_iterations)
     progress(1.0, "done")
     return surface.scatter(minmax_normalise(s))
 

@@ -17,8 +17,10 @@ from workers import colormaps
 from workers.saliency import methods
 
 #: Bumped when the pipeline's output for the same spec changes, to invalidate the cache
-#: (2: thumbnails, render SSIM and topology in LOD reports, reordered engine output).
-PIPELINE_VERSION = "2"
+#: (2: thumbnails, render SSIM and topology in LOD reports, reordered engine output;
+#: 3: LODs keep attribute seams, local_global's graph-coarsening proxy, spectral in
+#: float32 on the tridiagonal path).
+PIPELINE_VERSION = "3"
 
 
 class SpecError(ValueError):

@@ -144,15 +144,21 @@ def main() -> None:
                     "fixation meshes (never on the held-out one)")
     ap.add_argument("--svm-params", default="{}",
                     help="JSON visual_attention params for --svm-loo (e.g. fewer view_sets)")
+    ap.add_argument("--params", default="{}",
+                    help='JSON params per method instead of its defaults, e.g. '
+                    '\'{"local_global": {"algorithm": "exact"}}\'')
     a = ap.parse_args()
+    overrides = json.loads(a.params)
 
     table = methods()
     names = a.methods or [n for n, m in sorted(table.items()) if not m.animated]
     unknown = [n for n in names if n not in table]
     if unknown:
         sys.exit(f"unknown method(s) {unknown}; registered: {sorted(table)}")
+    chosen = {n: table[n].params(**overrides.get(n, {})) for n in names}
     scorers: dict[str, object] = {
-        n: (lambda mesh, m=table[n]: m.compute(mesh, m.params(), null_progress)) for n in names
+        n: (lambda mesh, m=table[n], p=chosen[n]: m.compute(mesh, p, null_progress))
+        for n in names
     }
     if not a.no_peers:
         scorers["|H| (peer)"] = lambda mesh: minmax_normalise(

@@ -732,11 +732,12 @@ def compute(
       (seeds ``seed`` … ``seed + 2``), then smoothed by ``smoothing_iterations`` = 10
       Laplacian rounds on the full mesh (:mod:`workers.geometry.proxy`, the mapping of
       Song et al. 2014). Three 5,000-cluster runs cost about one 8,000-vertex run
-      (Algorithm 1 costs ~m² at a fixed density; measured back to back on 2 loaded
-      cores: igea, 134K vertices, 6.47 s vs 6.39 s for the clustered 8,000 proxy;
-      igea-1M 18.5 s vs 14.2 s, the extra being the matching levels, of which the
-      three coarsenings share those down to 4 · proxy_vertices); the stop test is relative to m, so
-      the proxy's scales cover about the same fractions of the surface (H = 6 on the
+      (Algorithm 1 costs ~m² at a fixed density; on the quiet 2-core machine,
+      ``benchmarks/local_global.py``: igea, 134K vertices, 1.83 s; igea-1M 5.34 s,
+      730 MB peak; SHREC 24 1.47 s vs 1.62 s for the clustered 8,000 proxy; the
+      three coarsenings share the matching levels down to 4 · proxy_vertices, the
+      costly part at 1M); the stop test is relative to m, so the proxy's scales
+      cover about the same fractions of the surface (H = 6 on the
       proxies vs 7 on 15K meshes). Pearson r of S with the exact path (graph 5,000 × 3
       / graph 8,000 × 1 / the former default, vertex clustering at 8,000): SHREC 24
       (15,246 vertices) 0.961 / 0.942 / 0.871; SHREC 303 (15,516, the paper's girl:

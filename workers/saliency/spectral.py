@@ -617,13 +617,14 @@ def compute(
       were no faster than one after the other (5.5–7.6 vs 5.2–6.6 s for four,
       load 2.3–3.0), so the default is 1; on idle cores 2 may help.
 
-    Measured per decomposition at m = 2,000, single-threaded, load 4.3 (so about
-    4× an idle machine's times): syevd float64 5.2 s; reduction 2.2 s (float32
-    1.3 s) + tridiagonal D&C 1.2 s (float32 0.56 s). Whole method at m = 2,000
-    (``benchmarks/spectral.py``): igea (134K) 13.5 s vs 36.0 s for the float64
-    syevd path (load 3.0–3.2); rocker-arm (10K) 21.0 vs 59.9 s (load 2.7–3.0); 1M
-    vertices 27.9 s, 1.2 GB peak (load 2.8). On the loaded machine this is still
-    above the 3-s target at 100K; the ten decompositions remain the cost.
+    Measured per decomposition at m = 2,000, single-threaded, load 4.3: syevd
+    float64 5.2 s; reduction 2.2 s (float32 1.3 s) + tridiagonal D&C 1.2 s
+    (float32 0.56 s). Whole method at m = 2,000 on the quiet machine
+    (``benchmarks/spectral.py``, load 0.8–1.5): igea (134K) 9.76 s vs 29.65 s for
+    the float64 syevd path; rocker-arm (10K) 9.56 s vs 30.07 s (the
+    straightforward implementation: 48.97 s); 1M vertices 18.93 s, 1.19 GB peak.
+    That is still above the 3-s target at 100K at m = 2,000 (~0.9 s per float32
+    decomposition); at m = 1,000 igea takes 2.07 s.
     """
     p = params
     progress(0.0, "validate")

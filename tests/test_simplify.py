@@ -458,7 +458,8 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
     vstart, vcount, ref_face, _, _ = engine._build_refs(f, alive_f, n, 0)
     w = 1.0 + 99.0 * sal
     Q = np.empty((n, 10))
-    engine._face_quadrics(v, f, w, 1000.0, vstart, vcount, ref_face, Q)
+    engine._face_quadrics(v, f, w, 1000.0, vstart, vcount, ref_face, Q,
+                          np.zeros((1, 3), dtype=np.int64), False)  # fmt: skip
     blocked = np.zeros(n, dtype=bool)
     blocked[:5] = True
     bestkey = np.full(n, np.inf)

@@ -222,10 +222,41 @@ def _face_plane(pos, faces, f):
     return nx, ny, nz, d, 0.5 * ln
 
 
+@nb.njit(cache=True, inline="always")
+def _edge_plane(pos, faces, f, v, w):
+    """The plane through edge (v, w) perpendicular to face f, and the edge's
+    squared length (Garland and Heckbert 1997, Sec. 6.1). Both endpoints build the
+    same plane up to its sign, which does not enter the quadric."""
+    nx, ny, nz, _d, _area = _face_plane(pos, faces, f)
+    ex = pos[w, 0] - pos[v, 0]
+    ey = pos[w, 1] - pos[v, 1]
+    ez = pos[w, 2] - pos[v, 2]
+    px = ey * nz - ez * ny
+    py = ez * nx - ex * nz
+    pz = ex * ny - ey * nx
+    lp = np.sqrt(px * px + py * py + pz * pz)
+    if lp > 0.0:
+        px /= lp
+        py /= lp
+        pz /= lp
+    d = -(px * pos[v, 0] + py * pos[v, 1] + pz * pos[v, 2])
+    return px, py, pz, d, lp > 0.0, ex * ex + ey * ey + ez * ez
+
+
+@nb.njit(cache=True, inline="always")
+def _wedge_at(faces, wedge, f, v):
+    for c in range(3):
+        if faces[f, c] == v:
+            return wedge[f, c]
+    return -1
+
+
 @nb.njit(cache=True)
-def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_face, Q):
-    """Per-vertex quadrics into ``Q``: area-weighted face planes plus boundary
-    planes, times the vertex weight. Returns boundary and non-manifold flags.
+def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_face, Q,
+                   wedge, has_seams):  # fmt: skip
+    """Per-vertex quadrics into ``Q``: area-weighted face planes plus constraint
+    planes along boundary edges and (``has_seams``) attribute-seam edges, times the
+    vertex weight. Returns boundary and non-manifold flags.
 
     One pass over the vertices, each summing the planes of its own faces and of
     its own boundary edges, written straight into the caller's rows: nothing is
@@ -237,6 +268,7 @@ def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_fac
     nonmanifold = np.zeros(n, dtype=np.bool_)
     mark = np.full(n, -1, dtype=np.int64)
     cnt = np.zeros(n, dtype=np.int32)
+    first = np.zeros(n, dtype=np.int64)
     last = np.zeros(n, dtype=np.int64)
     nbrs = np.empty(64, dtype=np.int64)
     q = np.empty((1, 10))
@@ -255,6 +287,7 @@ def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_fac
                 if mark[w] != v:
                     mark[w] = v
                     cnt[w] = 0
+                    first[w] = f
                     if nn == nbrs.shape[0]:
                         grown = np.empty(2 * nn, dtype=np.int64)
                         grown[:nn] = nbrs
@@ -267,22 +300,18 @@ def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_fac
             w = nbrs[t]
             if cnt[w] == 1:
                 boundary[v] = True
-                # plane through the boundary edge, perpendicular to its face; both
-                # endpoints build the same plane (its sign does not enter the quadric)
-                nx, ny, nz, _d, _area = _face_plane(pos, faces, last[w])
-                ex = pos[w, 0] - pos[v, 0]
-                ey = pos[w, 1] - pos[v, 1]
-                ez = pos[w, 2] - pos[v, 2]
-                px = ey * nz - ez * ny
-                py = ez * nx - ex * nz
-                pz = ex * ny - ey * nx
-                lp = np.sqrt(px * px + py * py + pz * pz)
-                if lp > 0.0:
-                    px /= lp
-                    py /= lp
-                    pz /= lp
-                    d = -(px * pos[v, 0] + py * pos[v, 1] + pz * pos[v, 2])
-                    _add_plane(q, 0, px, py, pz, d, boundary_weight * (ex * ex + ey * ey + ez * ez))
+                px, py, pz, d, ok, len2 = _edge_plane(pos, faces, last[w], v, w)
+                if ok:
+                    _add_plane(q, 0, px, py, pz, d, boundary_weight * len2)
+            elif cnt[w] == 2 and has_seams:
+                f0, f1 = first[w], last[w]
+                if (_wedge_at(faces, wedge, f0, v) != _wedge_at(faces, wedge, f1, v)
+                        or _wedge_at(faces, wedge, f0, w) != _wedge_at(faces, wedge, f1, w)):
+                    # an attribute seam: constrained like a boundary, from both sides
+                    for f in (f0, f1):
+                        px, py, pz, d, ok, len2 = _edge_plane(pos, faces, f, v, w)
+                        if ok:
+                            _add_plane(q, 0, px, py, pz, d, boundary_weight * len2)
             elif cnt[w] > 2:
                 nonmanifold[v] = True
         wv = weights[v]
@@ -1146,25 +1175,24 @@ def collapse(
     progress(0.0, "quadrics")
     # refs grow by appending each new vertex's fan: give them room.
     vstart, vcount, ref_face, ref_corner, used = _build_refs(faces_w, face_alive, n, 2 * 3 * m)
-    Q = rows[:, 3:13]
-    boundary, nonmanifold = _face_quadrics(
-        pos, faces_w, w, float(boundary_weight), vstart, vcount, ref_face, Q
-    )
-    blocked |= nonmanifold
-    parent = np.arange(n, dtype=np.int64)
     if wedges is not None:
-        wedge_w = np.ascontiguousarray(np.asarray(wedges, dtype=np.int64).reshape(-1, 3)[forder])
-        if wedge_w.shape != faces_w.shape:
+        wedge_w = np.asarray(wedges, dtype=np.int64).reshape(-1, 3)
+        if wedge_w.shape != faces_in.shape:
             raise ValueError("wedges must have one id per face corner")
+        wedge_w = np.ascontiguousarray(wedge_w[forder])
         seam = _seam_flags(faces_w, wedge_w, n)
-        if seam.any():
-            _seam_planes(Q, pos, faces_w, wedge_w, w, float(boundary_weight))
     else:
         wedge_w = np.zeros((1, 3), dtype=np.int64)
         seam = np.zeros(n, dtype=bool)
     has_seams = bool(seam.any())
     if not has_seams:
         seam = np.zeros(0, dtype=bool)
+    Q = rows[:, 3:13]
+    boundary, nonmanifold = _face_quadrics(
+        pos, faces_w, w, float(boundary_weight), vstart, vcount, ref_face, Q, wedge_w, has_seams
+    )
+    blocked |= nonmanifold
+    parent = np.arange(n, dtype=np.int64)
 
     # Key = cq·q + cs·s (Eq. 7 rearranged, see workers.simplify.guided.simplify_blended).
     # Quadrics are area-weighted, so q ≈ mean face area × Σ squared distances;
@@ -1245,49 +1273,6 @@ def _seam_flags(faces, wedge, n):
     np.minimum.at(lo, faces.ravel(), wedge.ravel())
     np.maximum.at(hi, faces.ravel(), wedge.ravel())
     return (hi >= 0) & (lo != hi)
-
-
-def _seam_planes(Q, pos, faces, wedge, weights, boundary_weight):
-    """Add, for every seam edge, the planes through it perpendicular to its two
-    faces (Garland and Heckbert's boundary planes, Sec. 6.1, applied to seams)."""
-    m = len(faces)
-    corner = np.arange(3)
-    a = faces[:, corner].ravel()
-    b = faces[:, (corner + 1) % 3].ravel()
-    wa = wedge[:, corner].ravel()
-    wb = wedge[:, (corner + 1) % 3].ravel()
-    fid = np.repeat(np.arange(m), 3)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    order = np.lexsort((hi, lo))
-    lo, hi = lo[order], hi[order]
-    pair = np.flatnonzero((lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1]))
-    i, j = order[pair], order[pair + 1]
-    # the same edge in two faces: a seam when the wedges at either end differ
-    wi_lo = np.where(a[i] == lo[pair], wa[i], wb[i])
-    wi_hi = np.where(a[i] == lo[pair], wb[i], wa[i])
-    wj_lo = np.where(a[j] == lo[pair], wa[j], wb[j])
-    wj_hi = np.where(a[j] == lo[pair], wb[j], wa[j])
-    seam_edge = (wi_lo != wj_lo) | (wi_hi != wj_hi)
-    if not seam_edge.any():
-        return
-    e0, e1 = lo[pair][seam_edge], hi[pair][seam_edge]
-    for f in (fid[i][seam_edge], fid[j][seam_edge]):
-        tri = pos[faces[f]]
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        edge = pos[e1] - pos[e0]
-        plane = np.cross(edge, normal)
-        length = np.linalg.norm(plane, axis=1)
-        ok = length > 0
-        plane = plane[ok] / length[ok, None]
-        d = -np.einsum("ij,ij->i", plane, pos[e0[ok]])
-        bw = boundary_weight * np.einsum("ij,ij->i", edge[ok], edge[ok])
-        q = np.stack(
-            [plane[:, 0] ** 2, plane[:, 0] * plane[:, 1], plane[:, 0] * plane[:, 2],
-             plane[:, 1] ** 2, plane[:, 1] * plane[:, 2], plane[:, 2] ** 2,
-             d * plane[:, 0], d * plane[:, 1], d * plane[:, 2], d * d], axis=1,
-        ) * bw[:, None]  # fmt: skip
-        for end in (e0[ok], e1[ok]):
-            np.add.at(Q, end, q * weights[end, None])
 
 
 def _snapshot(pos, faces, face_alive, sal) -> EngineResult:

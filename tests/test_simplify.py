@@ -384,7 +384,7 @@ def _latlong_sphere(nlat=24, nlon=48):
 def test_uv_seams_are_kept_through_the_collapse(name):
     textured = _latlong_sphere()
     surface = prepare_surface(textured)
-    wedges = surface_wedges(textured, surface.face_index)
+    wedges = surface_wedges(textured, surface)
     assert wedges is not None
     sal = np.linspace(0, 1, len(surface.mesh.vertices))
     target = len(surface.mesh.faces) // 8
@@ -430,12 +430,66 @@ def _seam_span(out):
     return np.abs(out.visual.uv[f, 0] - phi / (2 * np.pi))
 
 
+def test_normals_make_seams_only_at_hard_edges_and_never_block_the_target():
+    base = trimesh.creation.icosphere(subdivisions=3)
+    # Unwelded corners, each with its face's normal: around a vertex the faces
+    # differ by at most ~10 degrees here, well under a hard edge, so no seam.
+    corners = np.arange(3 * len(base.faces)).reshape(-1, 3)
+    flat = trimesh.Trimesh(base.vertices[base.faces].reshape(-1, 3), corners,
+                           vertex_normals=np.repeat(base.face_normals, 3, axis=0),
+                           process=False)  # fmt: skip
+    surface = prepare_surface(flat)
+    wedges = surface_wedges(flat, surface)
+    per_vertex = np.zeros(len(surface.mesh.vertices), dtype=np.int64)
+    np.maximum.at(per_vertex, surface.mesh.faces.ravel(), wedges.ravel())
+    low = np.full(len(surface.mesh.vertices), np.iinfo(np.int64).max)
+    np.minimum.at(low, surface.mesh.faces.ravel(), wedges.ravel())
+    assert np.array_equal(low, per_vertex)  # one wedge per vertex: no seam
+    # A box's sides meet at 90 degrees: hard edges, kept (the 8 corners stay put).
+    box = trimesh.creation.box().subdivide().subdivide()
+    hard = trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3),
+                           np.arange(3 * len(box.faces)).reshape(-1, 3),
+                           vertex_normals=np.repeat(box.face_normals, 3, axis=0),
+                           process=False)  # fmt: skip
+    surface = prepare_surface(hard)
+    sal = np.zeros(len(surface.mesh.vertices))
+    target = len(surface.mesh.faces) // 4
+    (lod,) = lod_chain(surface.mesh, sal, [target], get("saliency_weighted"),
+                       wedges=surface_wedges(hard, surface))  # fmt: skip
+    assert abs(len(lod.faces) - target) <= 0.01 * target and lod.seams_kept is True
+    corners = np.array(np.meshgrid([-0.5, 0.5], [-0.5, 0.5], [-0.5, 0.5])).reshape(3, -1).T
+    assert np.min(np.linalg.norm(corners[:, None] - lod.vertices[None], axis=2), axis=1).max() == 0
+    out, _ = transfer_attributes(hard, surface.to_surface, lod)
+    # every output normal is one of the six face directions (no averaging across edges)
+    assert np.allclose(np.abs(out.vertex_normals).max(axis=1), 1)
+    # Per-face colours make every vertex a seam corner, so nothing could collapse:
+    # the target is met all the same, and the level says the seams were released.
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    rgba = np.random.default_rng(0).integers(0, 255, (len(ico.faces), 4), dtype=np.uint8)
+    painted = trimesh.Trimesh(ico.vertices[ico.faces].reshape(-1, 3),
+                              np.arange(3 * len(ico.faces)).reshape(-1, 3),
+                              vertex_colors=np.repeat(rgba, 3, axis=0), process=False)  # fmt: skip
+    surface = prepare_surface(painted)
+    target = len(surface.mesh.faces) // 4
+    wedges = surface_wedges(painted, surface)
+    sal = np.zeros(len(surface.mesh.vertices))
+    (lod,) = lod_chain(surface.mesh, sal, [target], get("saliency_weighted"), wedges=wedges)
+    assert abs(len(lod.faces) - target) <= 0.01 * target and lod.seams_kept is False
+    # Seams that leave room for the target are kept.
+    textured = _latlong_sphere()
+    surface = prepare_surface(textured)
+    sal = np.zeros(len(surface.mesh.vertices))
+    (lod,) = lod_chain(surface.mesh, sal, [len(surface.mesh.faces) // 8],
+                       get("saliency_weighted"), wedges=surface_wedges(textured, surface))
+    assert lod.seams_kept is True
+
+
 def test_a_triangle_soup_without_attributes_has_no_seams():
     soup = bumpy_sphere(subdivisions=3)
     corners = np.arange(3 * len(soup.faces)).reshape(-1, 3)
     soup = trimesh.Trimesh(soup.vertices[soup.faces].reshape(-1, 3), corners, process=False)
     surface = prepare_surface(soup)
-    assert surface_wedges(soup, surface.face_index) is None
+    assert surface_wedges(soup, surface) is None
 
 
 def _lod_vertex_of(out, lod):

@@ -307,7 +307,7 @@ def build_lods(
             simplifier,
             simplifier_params,
             scaled(progress, 0.0, 0.7),
-            wedges=surface_wedges(input_mesh, surface.face_index),
+            wedges=surface_wedges(input_mesh, surface),
         )
     reports, paths = [], [out / "saliency.glb"]
     with timer.stage("lod_render_error"):
@@ -337,6 +337,8 @@ def build_lods(
                     "saliency": chosen.saliency,
                     **error_report(surface.mesh, driver, lod_mesh),
                     "render_ssim": image_error(lod_mesh),
+                    # None: no attribute seams to keep, or a simplifier that cannot
+                    "seams_kept": level.seams_kept,
                 }
             )
         combine_lods(

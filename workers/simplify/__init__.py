@@ -42,19 +42,18 @@ class SimplifiedMesh:
     source : (m,) int64
         For each output vertex, the input vertex it descends from: the survivor of
         the collapses that merged into it.
-    face_source : (k,) int64 or None
-        For each output face, the input face it descends from (engine-based
-        simplifiers; None for ``qem``).
     wedges : (k, 3) int64 or None
         Each output corner's wedge (attribute copy), when wedges were passed in.
+    seams_kept : bool or None
+        With wedges: whether every attribute seam was kept down to this level.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     saliency: np.ndarray
     source: np.ndarray
-    face_source: np.ndarray | None = None
     wedges: np.ndarray | None = None
+    seams_kept: bool | None = None
 
 
 @dataclass(frozen=True)

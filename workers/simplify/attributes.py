@@ -32,36 +32,63 @@ def _carried(input_mesh: trimesh.Trimesh) -> dict[str, np.ndarray]:
     return out
 
 
-def surface_wedges(input_mesh: trimesh.Trimesh, face_index: np.ndarray) -> np.ndarray | None:
-    """Wedge id of every surface face corner, or None when the input has no seams.
+#: Input copies of one surface vertex whose normals differ by more than this form a
+#: hard (normal) seam; smaller differences (smoothing, exporter round-off) do not.
+HARD_NORMAL_DEGREES = 30.0
 
-    A wedge is one set of carried attributes at one position: input vertices with
-    the same position and the same normal, UV and colour are one wedge (so a
-    triangle soup without attributes has no seams), and a welded surface vertex
-    whose input copies differ has one wedge per copy. Ids are representative
-    input vertex indices, so ``input_mesh`` attributes read ``values[wedge]``.
+
+def surface_wedges(input_mesh: trimesh.Trimesh, surface) -> np.ndarray | None:
+    """Wedge id of every surface face corner, or None when the input carries no
+    attributes (then it has no seams).
+
+    A wedge is one set of carried attributes at one surface vertex: the input copies
+    of a welded vertex with the same UV and colour and normals within
+    ``HARD_NORMAL_DEGREES`` are one wedge (so a triangle soup without attributes, or
+    a smooth mesh whose copies differ by round-off, has no seams); copies across a UV
+    or colour seam or a hard edge are different wedges. Ids are representative input
+    vertex indices, so the input's attributes read ``values[wedge]``.
 
     Parameters
     ----------
     input_mesh : trimesh.Trimesh
         The mesh as loaded.
-    face_index : (n_surface_faces,) int64
-        :attr:`workers.mesh.repair.Surface.face_index`.
+    surface : workers.mesh.repair.Surface
+        Its welded surface (``to_surface``, ``face_index``).
     """
-    v_in = np.asarray(input_mesh.vertices, dtype=np.float64)
     attrs = _carried(input_mesh)
-    if not attrs or not len(v_in):
+    n_in = len(input_mesh.vertices)
+    if not attrs or not n_in:
         return None
-    key = np.hstack([v_in + 0.0] + [a.reshape(len(v_in), -1) + 0.0 for a in attrs.values()])
+    exact = [a.reshape(n_in, -1) + 0.0 for k, a in attrs.items() if k != "normals"]
+    group = _first_of_equal_rows(
+        np.hstack([np.asarray(surface.to_surface, dtype=np.float64)[:, None], *exact])
+    )
+    wedge = group
+    if "normals" in attrs:
+        unit = attrs["normals"] / np.maximum(
+            np.linalg.norm(attrs["normals"], axis=1, keepdims=True), 1e-300
+        )
+        hard = np.einsum("ij,ij->i", unit, unit[group]) < np.cos(np.radians(HARD_NORMAL_DEGREES))
+        if hard.any():
+            # copies off their group's first normal: grouped by normal direction
+            # (cells of ~15°), each subgroup its own wedge
+            cells = np.round(unit * 4.0)
+            sub = _first_of_equal_rows(np.hstack([group[:, None].astype(np.float64), cells]))
+            wedge = np.where(hard, sub, group)
+    faces = np.asarray(input_mesh.faces, dtype=np.int64)[np.asarray(surface.face_index)]
+    return wedge[faces]
+
+
+def _first_of_equal_rows(key: np.ndarray) -> np.ndarray:
+    """For each row, the index of the first row equal to it."""
     order = np.lexsort(key.T[::-1])
     ordered = key[order]
     starts = np.ones(len(key), dtype=bool)
     starts[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
-    rep = order[starts][np.cumsum(starts) - 1]
-    wedge = np.empty(len(key), dtype=np.int64)
-    wedge[order] = rep
-    corners = wedge[np.asarray(input_mesh.faces, dtype=np.int64)[np.asarray(face_index)]]
-    return corners
+    run_first = np.minimum.reduceat(order, np.flatnonzero(starts))
+    out = np.empty(len(key), dtype=np.int64)
+    out[order] = run_first[np.cumsum(starts) - 1]
+    return out
 
 
 def transfer_attributes(

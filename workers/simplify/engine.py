@@ -914,7 +914,7 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
         # ---- new keys: u's edges, and neighbours whose best edge changed ----
         tick += 1
         nn, nbr = _neighbours(u, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
-        if has_seams:
+        if seam.shape[0] > 0:
             seam[u] = _is_seam(u, faces, face_alive, wedge, vstart, vcount, ref_face, ref_corner)
             for t in range(nn):
                 w = nbr[t]
@@ -1012,10 +1012,10 @@ class EngineResult:
     faces: np.ndarray
     saliency: np.ndarray
     source: np.ndarray
-    #: Input face each output face descends from (faces are never re-made, only
-    #: their corners move), and its corners' wedges when wedges were given.
-    face_source: np.ndarray | None = None
+    #: Each output corner's wedge, when wedges were given.
     wedges: np.ndarray | None = None
+    #: With wedges: whether every seam was kept down to this level.
+    seams_kept: bool | None = None
 
 
 def collapse(
@@ -1066,7 +1066,9 @@ def collapse(
         moves, a vertex off it may merge onto it, and seam vertices merge only
         along a seam edge onto an endpoint, never between two seam corners;
         seam edges get constraint planes like boundaries. Output corners keep
-        their wedges (``EngineResult.wedges``).
+        their wedges (``EngineResult.wedges``). Where seams alone would stop the
+        run short of a target, they are released and the target is met
+        (``EngineResult.seams_kept`` says so).
     progress : callable
 
     Returns
@@ -1234,6 +1236,7 @@ def collapse(
 
     results: list[EngineResult] = []
     ordered = sorted((int(t) for t in targets), reverse=True)
+    seams_relaxed = False
     for i, target in enumerate(ordered):
         last_rebuild_collapses = -1
         while True:
@@ -1253,14 +1256,20 @@ def collapse(
             # heap empty: every remaining vertex was parked by a rejection;
             # rebuild once per run of progress.
             if state[3] == last_rebuild_collapses:
-                break
+                if seam.shape[0] == 0:
+                    break
+                # Seams alone stop the run short of the target (e.g. flat shading or
+                # per-face colours make every vertex a seam corner): the target wins,
+                # seams are no longer protected (wedges are still carried).
+                seam = np.zeros(0, dtype=bool)
+                seams_relaxed = True
             last_rebuild_collapses = int(state[3])
             state[0] = heap_from_scratch()
         snap = _snapshot(pos * diag + centre, faces_w, face_alive, sal)
         snap.source = order[snap.source]
-        snap.face_source = forder[face_alive]
         if wedges is not None:
             snap.wedges = wedge_w[face_alive].copy()
+            snap.seams_kept = not seams_relaxed
         results.append(snap)
         progress((i + 1) / len(ordered), f"level {i + 1}/{len(ordered)}")
     return results

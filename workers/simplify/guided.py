@@ -52,8 +52,8 @@ def _to_simplified(r: EngineResult) -> SimplifiedMesh:
         faces=r.faces,
         saliency=r.saliency,
         source=r.source,
-        face_source=r.face_source,
         wedges=r.wedges,
+        seams_kept=r.seams_kept,
     )
 
 

@@ -403,6 +403,11 @@ def test_uv_seams_are_kept_through_the_collapse(name):
     # Splitting at the seam adds vertices but no crack: welded, the output is closed.
     welded = trimesh.Trimesh(out.vertices, out.faces, process=True)
     assert welded.is_watertight and len(welded.faces) == len(lod.faces)
+    assert lod.seams_kept is True
+    # keep_seams=False: the wedges are not used (and the level says nothing of seams).
+    s = get(name)
+    (free,) = lod_chain(surface.mesh, sal, [target], s, s.params(keep_seams=False), wedges=wedges)
+    assert free.wedges is None and free.seams_kept is None
 
 
 def test_without_wedges_the_same_collapse_wraps_faces_around_the_seam():

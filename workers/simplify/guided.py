@@ -33,6 +33,17 @@ _BOUNDARY_WEIGHT = Field(
 )
 
 
+_KEEP_SEAMS = Field(
+    default=True,
+    description=(
+        "Keep attribute seams (UV seams, colour splits, normal splits over 30°): seam "
+        "vertices never move and merge only along their seam, so textures stay clean "
+        "at some cost in geometric error at strong reductions; released where they "
+        "alone would stop short of the target (the LOD report's seams_kept)."
+    ),
+)
+
+
 def _as_saliency(mesh: trimesh.Trimesh, saliency: np.ndarray | None, name: str) -> np.ndarray:
     if saliency is None:
         raise ValueError(f"simplifier {name!r} needs a per-vertex saliency map")
@@ -107,6 +118,7 @@ class WeightedParams(BaseModel):
         ),
     )
     boundary_weight: float = _BOUNDARY_WEIGHT
+    keep_seams: bool = _KEEP_SEAMS
 
 
 def saliency_weights(saliency: np.ndarray, params: WeightedParams) -> np.ndarray:
@@ -137,7 +149,7 @@ def _weighted_chain(mesh, saliency, targets, params=None, progress=null_progress
         mesh,
         targets,
         progress,
-        wedges=wedges,
+        wedges=wedges if params.keep_seams else None,
         weights=saliency_weights(s, params),
         saliency=s,
         boundary_weight=params.boundary_weight,
@@ -231,6 +243,7 @@ class BlendedParams(BaseModel):
         ),
     )
     boundary_weight: float = _BOUNDARY_WEIGHT
+    keep_seams: bool = _KEEP_SEAMS
 
 
 def _blended_chain(mesh, saliency, targets, params=None, progress=null_progress, *,
@@ -241,7 +254,7 @@ def _blended_chain(mesh, saliency, targets, params=None, progress=null_progress,
         mesh,
         targets,
         progress,
-        wedges=wedges,
+        wedges=wedges if params.keep_seams else None,
         saliency=s,
         alpha=params.alpha,
         mu=params.mu,
@@ -359,6 +372,7 @@ class PreserveParams(BaseModel):
         ),
     )
     boundary_weight: float = _BOUNDARY_WEIGHT
+    keep_seams: bool = _KEEP_SEAMS
 
 
 def preserved_vertices(
@@ -449,7 +463,7 @@ def _preserve_chain(mesh, saliency, targets, params=None, progress=null_progress
         mesh,
         targets,
         progress,
-        wedges=wedges,
+        wedges=wedges if params.keep_seams else None,
         saliency=s,
         locked=locked,
         boundary_weight=params.boundary_weight,

@@ -1258,9 +1258,10 @@ def collapse(
             if state[3] == last_rebuild_collapses:
                 if seam.shape[0] == 0:
                     break
-                # Seams alone stop the run short of the target (e.g. flat shading or
-                # per-face colours make every vertex a seam corner): the target wins,
-                # seams are no longer protected (wedges are still carried).
+                # Nothing collapses while seams are protected (e.g. per-face colours
+                # make every vertex a seam corner): the target wins, seams are no
+                # longer protected (wedges are still carried). Where no collapse is
+                # valid at all, the rebuild below finds none either and the run ends.
                 seam = np.zeros(0, dtype=bool)
                 seams_relaxed = True
             last_rebuild_collapses = int(state[3])

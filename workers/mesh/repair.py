@@ -105,7 +105,7 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
     n_in = len(vertices)
     diagonal = float(np.linalg.norm(np.ptp(vertices, axis=0))) if n_in else 0.0
 
-    group, first_of_group = _weld_groups(vertices, tolerance * diagonal)
+    group, first_of_group = weld_groups(vertices, tolerance * diagonal)
     n_groups = len(first_of_group)
     welded_faces = group[faces]
 
@@ -164,8 +164,11 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
     )
 
 
-def _weld_groups(vertices: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
-    """Group id per vertex (ids in first-seen order) and each group's first vertex."""
+def weld_groups(vertices: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Group id per row (ids in first-seen order) and each group's first row.
+
+    Rows are equal when bit-identical (``cell`` = 0; ``-0.0`` equals ``0.0``) or
+    in the same grid cell of size ``cell``; any number of columns."""
     n = len(vertices)
     if n == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)

@@ -8,6 +8,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from workers.mesh.repair import weld_groups
 from workers.simplify import SimplifiedMesh
 
 
@@ -81,14 +82,8 @@ def surface_wedges(input_mesh: trimesh.Trimesh, surface) -> np.ndarray | None:
 
 def _first_of_equal_rows(key: np.ndarray) -> np.ndarray:
     """For each row, the index of the first row equal to it."""
-    order = np.lexsort(key.T[::-1])
-    ordered = key[order]
-    starts = np.ones(len(key), dtype=bool)
-    starts[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
-    run_first = np.minimum.reduceat(order, np.flatnonzero(starts))
-    out = np.empty(len(key), dtype=np.int64)
-    out[order] = run_first[np.cumsum(starts) - 1]
-    return out
+    group, first = weld_groups(key, 0.0)
+    return first[group]
 
 
 def transfer_attributes(

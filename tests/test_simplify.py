@@ -495,6 +495,12 @@ def test_a_triangle_soup_without_attributes_has_no_seams():
     soup = trimesh.Trimesh(soup.vertices[soup.faces].reshape(-1, 3), corners, process=False)
     surface = prepare_surface(soup)
     assert surface_wedges(soup, surface) is None
+    # ... and its LOD is written welded, not split into one chart per face.
+    sal = np.zeros(len(surface.mesh.vertices))
+    for name in ("qem", "saliency_weighted"):
+        (lod,) = lod_chain(surface.mesh, sal, [200], get(name))
+        out, _ = transfer_attributes(soup, surface.to_surface, lod)
+        assert len(out.vertices) == len(lod.vertices) and len(out.faces) == len(lod.faces)
 
 
 def _lod_vertex_of(out, lod):

@@ -130,6 +130,12 @@ def transfer_attributes(
     """
     if lod.wedges is not None:
         return _transfer_by_wedge(input_mesh, lod)
+    if not _carried(input_mesh):
+        # Nothing to carry: the level as it is (charts would only split vertices,
+        # e.g. every face of an STL triangle soup is its own chart).
+        mesh = trimesh.Trimesh(np.asarray(lod.vertices, dtype=np.float64),
+                               np.asarray(lod.faces, dtype=np.int64), process=False)  # fmt: skip
+        return mesh, np.asarray(lod.saliency, dtype=np.float64)
     v_in = np.asarray(input_mesh.vertices, dtype=np.float64)
     f_in = np.asarray(input_mesh.faces, dtype=np.int64)
     to_surface = np.asarray(to_surface, dtype=np.int64)

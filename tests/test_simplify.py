@@ -380,8 +380,10 @@ def _latlong_sphere(nlat=24, nlon=48):
                            process=False)  # fmt: skip
 
 
+@pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("name", ["saliency_weighted", "blended", "preserve"])
-def test_uv_seams_are_kept_through_the_collapse(name):
+def test_uv_seams_are_kept_through_the_collapse(name, threads, request):
+    ran = request.getfixturevalue("partitioned") if threads == 2 else [False]
     textured = _latlong_sphere()
     surface = prepare_surface(textured)
     wedges = surface_wedges(textured, surface)
@@ -390,6 +392,7 @@ def test_uv_seams_are_kept_through_the_collapse(name):
     target = len(surface.mesh.faces) // 8
     (lod,) = lod_chain(surface.mesh, sal, [target], get(name), wedges=wedges)
     assert abs(len(lod.faces) - target) <= 0.01 * target
+    assert ran[0] == (threads == 2)
     out, _ = transfer_attributes(textured, surface.to_surface, lod)
     # No face wraps around the seam (u = 0 next to u = 1 in one face).
     assert _seam_span(out).max() < 0.5
@@ -524,7 +527,8 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
     w = 1.0 + 99.0 * sal
     Q = np.empty((n, 10))
     engine._face_quadrics(v, f, w, 1000.0, vstart, vcount, ref_face, Q,
-                          np.zeros((1, 3), dtype=np.int64), False)  # fmt: skip
+                          np.zeros((1, 3), dtype=np.int64), False, np.zeros(n, dtype=bool),
+                          np.zeros(n, dtype=bool), 0, n)  # fmt: skip
     blocked = np.zeros(n, dtype=bool)
     blocked[:5] = True
     bestkey = np.full(n, np.inf)
@@ -536,7 +540,7 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
     partner2 = np.full(n, -1, dtype=np.int64)
     size = engine._rebuild_heap(v, Q, sal, seam, f, alive_f, vstart, vcount, ref_face,
                                 np.ones(n, dtype=bool), blocked, bestkey, partner, key2,
-                                partner2, H, hpos, 1.0, 0.0)  # fmt: skip
+                                partner2, H, hpos, 1.0, 0.0, 0, n)  # fmt: skip
     tq, tp = np.empty(10), np.empty(3)
     nbrs = [set() for _ in range(n)]
     for a, b in mesh.edges_unique:
@@ -570,3 +574,78 @@ def test_engine_takes_any_integer_face_dtype_and_returns_int64(bump):
         assert out.faces.dtype == np.int64 and out.source.dtype == np.int64
         assert len(out.faces) <= target
         assert np.array_equal(out.faces, outs[0].faces)
+
+
+# --------------------------------------------------------------------------
+# The partitioned (multi-threaded) pass of the engine
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def partitioned(monkeypatch):
+    """Engine runs take the two-thread partitioned pass even on small meshes;
+    returns the list of whether each call of the pass ran."""
+    from workers.simplify import engine
+
+    monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
+    monkeypatch.setenv("SALIENCE_SIMPLIFY_THREADS", "2")
+    ran: list[bool] = []
+    original = engine._Kernel.partitioned
+
+    def spy(self, *args, **kwargs):
+        ran.append(original(self, *args, **kwargs))
+        return ran[-1]
+
+    monkeypatch.setattr(engine._Kernel, "partitioned", spy)
+    return ran
+
+
+@pytest.fixture(scope="module")
+def bump20k():
+    mesh = bumpy_sphere(subdivisions=5)  # 20480 faces
+    unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
+    return mesh, np.exp(-((np.arccos(np.clip(unit[:, 2], -1, 1)) / 0.3) ** 2))
+
+
+@pytest.mark.parametrize("name", ENGINE)
+def test_partitioned_pass_keeps_targets_topology_and_quality(bump20k, partitioned, name,
+                                                             monkeypatch):  # fmt: skip
+    from workers.metrics import error_report
+
+    mesh, saliency = bump20k
+    s = get(name)
+    lod = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
+    assert partitioned == [True]
+    _check_output(lod, len(mesh.vertices))
+    assert abs(len(lod.faces) - 1600) <= 16
+    out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
+    assert np.all(_edge_counts(lod.faces) == 2)
+    assert out.is_winding_consistent and out.is_watertight and out.euler_number == 2
+    assert np.all(np.einsum("ij,ij->i", out.triangles_center, out.face_normals) > 0)
+    # Deterministic: the rounds do not depend on thread timing.
+    again = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
+    assert np.array_equal(again.faces, lod.faces) and np.array_equal(again.vertices, lod.vertices)
+    # The collapses one heap would take, up to the stopping point and the band:
+    # the error stays that of the one-thread run (measured within ±3 % here; on
+    # a 5K-face sphere to 400 faces, where near-equal keys abound, within ±12 %).
+    monkeypatch.setenv("SALIENCE_SIMPLIFY_THREADS", "1")
+    single = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
+    assert partitioned == [True, True]  # one thread never tries the pass
+    e2 = error_report(mesh, saliency, out)
+    e1 = error_report(mesh, saliency, trimesh.Trimesh(single.vertices, single.faces,
+                                                      process=False))  # fmt: skip
+    assert e2["hausdorff"]["mean"] <= 1.1 * e1["hausdorff"]["mean"]
+    assert e2["salient_region"]["mean"] <= 1.1 * e1["salient_region"]["mean"]
+    assert not np.array_equal(single.faces, lod.faces)  # it did take another path
+
+
+def test_partitioned_pass_keeps_preserved_vertices(bump, partitioned):
+    mesh, saliency = bump
+    params = PreserveParams()
+    _, _, locked = preserved_vertices(mesh, saliency, params)
+    (lod,) = lod_chain(mesh, saliency, [600], get("preserve"), params)
+    assert partitioned == [True]
+    assert set(np.flatnonzero(locked)) <= set(lod.source)
+    at = {int(s): i for i, s in enumerate(lod.source)}
+    idx = [at[int(v)] for v in np.flatnonzero(locked)]
+    assert np.allclose(lod.vertices[idx], mesh.vertices[np.flatnonzero(locked)])

@@ -75,3 +75,21 @@ def attention_model_path() -> Path | None:
     points, or 'svm'); None when unset. Read at each job, so workers pick up a change."""
     raw = _env("ATTENTION_MODEL")
     return Path(raw).expanduser() if raw else None
+
+
+def simplify_threads() -> int:
+    """Threads one simplification uses (``SALIENCE_SIMPLIFY_THREADS``; default: the
+    CPU cores this process may run on)."""
+    raw = _env("SIMPLIFY_THREADS")
+    if raw is None:
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not on Linux
+            return max(1, os.cpu_count() or 1)
+    try:
+        value = int(raw)
+    except ValueError as exc:
+        raise ValueError(f"SALIENCE_SIMPLIFY_THREADS must be an integer, got {raw!r}") from exc
+    if value < 1:
+        raise ValueError(f"SALIENCE_SIMPLIFY_THREADS must be at least 1, got {value}")
+    return value

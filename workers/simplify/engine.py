@@ -27,11 +27,14 @@ well conditioned.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
+from workers.config import simplify_threads
 from workers.progress import Progress, null_progress
 
 #: A collapse is rejected when a surviving face's unit normal would turn so that
@@ -42,6 +45,14 @@ FLIP_COS = 0.2
 _DONE = 0
 _HEAP_EMPTY = 1
 _REFS_FULL = 2
+_KEY_LIMIT = 3
+
+# The partitioned pass (see collapse) runs when it would remove at least this many
+# faces; below, thread start-up and the interface band are not worth it.
+_PARALLEL_MIN_FACES = 50_000
+# Each round of the partitioned pass collapses keys up to this factor above the
+# cheapest key of all partitions.
+_ROUND_SLACK = 1.5
 
 
 # --------------------------------------------------------------------------
@@ -251,12 +262,13 @@ def _wedge_at(faces, wedge, f, v):
     return -1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_face, Q,
-                   wedge, has_seams):  # fmt: skip
-    """Per-vertex quadrics into ``Q``: area-weighted face planes plus constraint
-    planes along boundary edges and (``has_seams``) attribute-seam edges, times the
-    vertex weight. Returns boundary and non-manifold flags.
+                   wedge, has_seams, boundary, nonmanifold, vlo, vhi):  # fmt: skip
+    """Quadrics of the vertices in [vlo, vhi) into ``Q``: area-weighted face planes
+    plus constraint planes along boundary edges and (``has_seams``) attribute-seam
+    edges, times the vertex weight; their boundary and non-manifold flags into
+    ``boundary`` and ``nonmanifold``. Disjoint ranges may run at once.
 
     One pass over the vertices, each summing the planes of its own faces and of
     its own boundary edges, written straight into the caller's rows: nothing is
@@ -264,15 +276,15 @@ def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_fac
     (77 MB at 1M faces) are not needed. Same time and bit-identical quadrics as
     that version (measured at 1M faces)."""
     n = pos.shape[0]
-    boundary = np.zeros(n, dtype=np.bool_)
-    nonmanifold = np.zeros(n, dtype=np.bool_)
     mark = np.full(n, -1, dtype=np.int64)
     cnt = np.zeros(n, dtype=np.int32)
     first = np.zeros(n, dtype=np.int64)
     last = np.zeros(n, dtype=np.int64)
     nbrs = np.empty(64, dtype=np.int64)
     q = np.empty((1, 10))
-    for v in range(n):
+    for v in range(vlo, vhi):
+        boundary[v] = False
+        nonmanifold[v] = False
         for k in range(10):
             q[0, k] = 0.0
         nn = 0
@@ -317,7 +329,6 @@ def _face_quadrics(pos, faces, weights, boundary_weight, vstart, vcount, ref_fac
         wv = weights[v]
         for k in range(10):
             Q[v, k] = wv * q[0, k]
-    return boundary, nonmanifold
 
 
 @nb.njit(cache=True)
@@ -713,10 +724,12 @@ def _check(a, b, pos, Q, seam, wedge, faces, face_alive, vstart, vcount, ref_fac
     return True, fa, fb, tick
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, alive, blocked,
-                  bestkey, partner, key2, partner2, H, hpos, cq, cs):  # fmt: skip
-    """Every live vertex's best edge, heapified. Returns the heap size."""
+                  bestkey, partner, key2, partner2, H, hpos, cq, cs, vlo, vhi):  # fmt: skip
+    """The best edge of every live vertex in [vlo, vhi), heapified into H.
+    Returns the heap size. Edges to vertices outside the range must be blocked
+    (a partition's interface; see :func:`collapse`)."""
     n = pos.shape[0]
     mark = np.full(n, -1, dtype=np.int64)
     nbr = np.empty(64, dtype=np.int64)
@@ -725,14 +738,14 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
     kbuf = np.empty(1)
     kbits = kbuf.view(np.int64)
     size = 0
-    for v in range(n):
+    for v in range(vlo, vhi):
         hpos[v] = -1
         partner[v] = -1
         bestkey[v] = np.inf
         partner2[v] = -1
         key2[v] = np.inf
     # Each edge is scored once (from its lower endpoint) for both endpoints.
-    for v in range(n):
+    for v in range(vlo, vhi):
         if not alive[v] or blocked[v]:
             continue
         nn, nbr = _neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, v, nbr)
@@ -750,7 +763,7 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
                 elif k < key2[x]:
                     key2[x] = k
                     partner2[x] = y
-    for v in range(n):
+    for v in range(vlo, vhi):
         p = partner[v]
         if p < 0:
             continue
@@ -770,22 +783,27 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
 # --------------------------------------------------------------------------
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, ref_corner,
          alive, blocked, boundary, parent, bestkey, partner, key2, partner2, H, hpos, state,
-         target, cq, cs, flip_cos, has_seams):  # fmt: skip
-    """Collapse until ``state[1]`` (live faces) ≤ target. ``state`` holds
-    [heap size, live faces, refs used, collapses]. Returns a code."""
-    n = pos.shape[0]
+         target, cq, cs, flip_cos, has_seams, max_key, mark, wv_seen, ww_seen):  # fmt: skip
+    """Collapse until ``state[1]`` (live faces) ≤ target, or until the cheapest
+    key exceeds ``max_key``. ``state`` holds [heap size, live faces, refs used,
+    collapses, tick of ``mark``, end of this call's refs region]; ``mark``,
+    ``wv_seen`` and ``ww_seen`` are the caller's scratch (n entries; the seen
+    arrays only with seams), kept between calls. Returns a code.
+
+    Runs without the GIL: several calls may run at once on disjoint vertex
+    ranges whose interface is blocked, each with its own heap, state, scratch
+    and refs region (see :func:`collapse`)."""
     size = state[0]
     nfaces = state[1]
     ref_used = state[2]
     ncollapse = state[3]
-    cap_refs = ref_face.shape[0]
+    tick = state[4]
+    cap_refs = state[5]
     kbuf = np.empty(1)
     kbits = kbuf.view(np.int64)
-    mark = np.full(n, -1, dtype=np.int64)
-    tick = np.int64(n + 1)
     nbr = np.empty(256, dtype=np.int64)
     nbr2 = np.empty(64, dtype=np.int64)
     cand = np.empty(64, dtype=np.int64)
@@ -794,14 +812,16 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
     tmpq2 = np.empty(10)
     newp = np.empty(3)
     tmpp = np.empty(3)
-    wv_seen = np.empty(n if has_seams else 1, dtype=np.int64)
-    ww_seen = np.empty(n if has_seams else 1, dtype=np.int64)
     map_from = np.empty(2, dtype=np.int64)
     map_to = np.empty(2, dtype=np.int64)
     code = _DONE
     while nfaces > target:
         if size == 0:
             code = _HEAP_EMPTY
+            break
+        kbits[0] = H[_H0, 0]
+        if kbuf[0] > max_key:
+            code = _KEY_LIMIT
             break
         a = H[_H0, 1]
         b = np.int64(partner[a])
@@ -918,6 +938,8 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
             seam[u] = _is_seam(u, faces, face_alive, wedge, vstart, vcount, ref_face, ref_corner)
             for t in range(nn):
                 w = nbr[t]
+                if blocked[w]:
+                    continue  # never read (no edge of it is scored); another run's vertex
                 seam[w] = _is_seam(w, faces, face_alive, wedge, vstart, vcount, ref_face,
                                    ref_corner)  # fmt: skip
         # Each vertex keeps its two cheapest edges (the second exact or unknown,
@@ -996,6 +1018,7 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
     state[1] = nfaces
     state[2] = ref_used
     state[3] = ncollapse
+    state[4] = tick
     return code
 
 
@@ -1031,6 +1054,7 @@ def collapse(
     boundary_weight: float = 1000.0,
     flip_cos: float = FLIP_COS,
     wedges: np.ndarray | None = None,
+    threads: int | None = None,
     progress: Progress = null_progress,
 ) -> list[EngineResult]:
     """Run the QEM edge-collapse engine down to each face-count target in turn.
@@ -1059,6 +1083,9 @@ def collapse(
         Weight of the boundary constraint planes, times the edge length².
     flip_cos : float
         Minimum cosine between a face's normal before and after a collapse.
+    threads : int, optional
+        Threads for the partitioned pass (default: ``SALIENCE_SIMPLIFY_THREADS``,
+        else the CPU cores available); 1 runs everything on one heap.
     wedges : (m, 3) int array, optional
         Attribute copy (wedge) of each face corner: equal ids where the input
         shares one set of UV / normal / colour across faces, different ids on
@@ -1095,6 +1122,20 @@ def collapse(
     edge's two faces, so each output corner reads its own side's attributes.
     The heap key of a seam-to-seam edge assumes the better endpoint; the check
     may force the other (a corner) and collapses with that placement.
+
+    Partitioned pass (``threads`` > 1, when a level removes at least 50,000
+    faces): the vertices, already in Morton order, are cut into ``threads``
+    index ranges, and every vertex of a face spanning two ranges (the interface
+    band) is locked. Each range then has its own heap and refs region and runs
+    without the GIL on its own thread; no run reads what another writes. The
+    runs advance in rounds, each up to a key limit of 1.5× the cheapest key of
+    all ranges, so they take the collapses one global heap would take, in
+    another interleaving, and they stop a reserve short of the target: the
+    faces touching the band times the level's reduction, what the band would
+    lose at the target's density. The band is then unlocked and one global heap
+    finishes the level. Measured on igea subdivided to 1.07M faces → 10 % (Lee
+    weights): 2.48 s → 1.73 s on the 2-core machine, 63 rounds, and Hausdorff
+    mean and salient-region error equal to the one-thread run's within 1 %.
 
     Face quadrics are weighted by face area (Garland and Heckbert 1997 leave the
     weighting open; area weighting makes the error independent of tessellation
@@ -1147,6 +1188,17 @@ def collapse(
     +15 % error at 1 % of the faces. The one-pass quadric build below saves
     77 MB of temporaries at 1M faces but no time.
     """
+    workers = max(1, int(threads if threads is not None else simplify_threads()))
+    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        return _collapse(
+            vertices, faces, targets, weights, saliency, locked, alpha, mu, boundary_weight,
+            flip_cos, wedges, workers, pool, progress,
+        )  # fmt: skip
+
+
+def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, boundary_weight,
+              flip_cos, wedges, workers, pool, progress) -> list[EngineResult]:  # fmt: skip
+    """:func:`collapse` with its thread pool (None for one thread)."""
     pos0 = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     n = len(pos0)
     faces_in = np.ascontiguousarray(faces).reshape(-1, 3)
@@ -1190,9 +1242,20 @@ def collapse(
     if not has_seams:
         seam = np.zeros(0, dtype=bool)
     Q = rows[:, 3:13]
-    boundary, nonmanifold = _face_quadrics(
-        pos, faces_w, w, float(boundary_weight), vstart, vcount, ref_face, Q, wedge_w, has_seams
-    )
+    boundary = np.zeros(n, dtype=bool)
+    nonmanifold = np.zeros(n, dtype=bool)
+    bounds = _ranges(n, workers)
+
+    def quadrics(p):
+        _face_quadrics(
+            pos, faces_w, w, float(boundary_weight), vstart, vcount, ref_face, Q, wedge_w,
+            has_seams, boundary, nonmanifold, bounds[p], bounds[p + 1],
+        )  # fmt: skip
+
+    if pool is None:
+        quadrics(0)
+    else:
+        list(pool.map(quadrics, range(workers)))
     blocked |= nonmanifold
     parent = np.arange(n, dtype=np.int64)
 
@@ -1222,58 +1285,225 @@ def collapse(
     sal = np.ascontiguousarray(sal)
     bestkey[:] = np.inf
     partner[:] = -1
-    H = np.empty((n + _H0 + 1, 2), dtype=np.int64)
     hpos = np.full(n, -1, dtype=np.int32)
-
-    def heap_from_scratch() -> int:
-        return _rebuild_heap(
-            pos, Q, sal, seam, faces_w, face_alive, vstart, vcount, ref_face, alive, blocked,
-            bestkey, partner, key2, partner2, H, hpos, cq, cs,
-        )  # fmt: skip
-
-    progress(0.1, "edge heap")
-    state = np.array([heap_from_scratch(), m, used, 0], dtype=np.int64)
+    refs = _Refs(vstart, vcount, ref_face, ref_corner, used)
+    kernel = _Kernel(
+        pos, Q, sal, seam, wedge_w, faces_w, face_alive, refs, alive, blocked, boundary,
+        parent, bestkey, partner, key2, partner2, hpos, cq, cs, float(flip_cos), has_seams,
+    )  # fmt: skip
+    # [heap size, live faces, refs used, collapses, mark tick, refs end]
+    state = np.array([0, m, used, 0, n + 1, len(ref_face)], dtype=np.int64)
+    H = np.empty((n + _H0 + 1, 2), dtype=np.int64)
 
     results: list[EngineResult] = []
     ordered = sorted((int(t) for t in targets), reverse=True)
-    seams_relaxed = False
     for i, target in enumerate(ordered):
-        last_rebuild_collapses = -1
-        while True:
-            code = _run(
-                pos, Q, sal, seam, wedge_w, faces_w, face_alive, vstart, vcount, ref_face,
-                ref_corner, alive, blocked, boundary, parent, bestkey, partner, key2, partner2,
-                H, hpos, state, max(int(target), 0), cq, cs, float(flip_cos), has_seams,
-            )  # fmt: skip
-            if code == _DONE:
-                break
-            if code == _REFS_FULL:
-                vstart, vcount, ref_face, ref_corner, used = _build_refs(
-                    faces_w, face_alive, n, 2 * 3 * int(state[1]) + 1024
-                )
-                state[2] = used
-                continue
-            # heap empty: every remaining vertex was parked by a rejection;
-            # rebuild once per run of progress.
-            if state[3] == last_rebuild_collapses:
-                if seam.shape[0] == 0:
-                    break
-                # Nothing collapses while seams are protected (e.g. per-face colours
-                # make every vertex a seam corner): the target wins, seams are no
-                # longer protected (wedges are still carried). Where no collapse is
-                # valid at all, the rebuild below finds none either and the run ends.
-                seam = np.zeros(0, dtype=bool)
-                seams_relaxed = True
-            last_rebuild_collapses = int(state[3])
-            state[0] = heap_from_scratch()
+        target = max(int(target), 0)
+        split = pool is not None and kernel.partitioned(state, target, workers, pool)
+        if i == 0 or split:
+            progress(0.1 if i == 0 else i / len(ordered), "edge heap")
+            state[0] = kernel.rebuild_heap(H, 0, n)
+        kernel.serial(state, H, target)
         snap = _snapshot(pos * diag + centre, faces_w, face_alive, sal)
         snap.source = order[snap.source]
         if wedges is not None:
             snap.wedges = wedge_w[face_alive].copy()
-            snap.seams_kept = not seams_relaxed
+            snap.seams_kept = not kernel.seams_relaxed
         results.append(snap)
         progress((i + 1) / len(ordered), f"level {i + 1}/{len(ordered)}")
     return results
+
+
+def _ranges(n: int, parts: int) -> np.ndarray:
+    """Bounds of ``parts`` near-equal vertex index ranges."""
+    return np.linspace(0, n, parts + 1).astype(np.int64)
+
+
+@nb.njit(cache=True)
+def _interface_band(faces, face_alive, bounds, n):
+    """Vertices of live faces whose corners lie in different ranges of ``bounds``,
+    and the number of live faces touching one of them."""
+    band = np.zeros(n, dtype=np.bool_)
+    last = bounds.shape[0] - 2
+    for f in range(faces.shape[0]):
+        if not face_alive[f]:
+            continue
+        p0 = -1
+        spans = False
+        for c in range(3):
+            v = faces[f, c]
+            p = 0
+            while p < last and v >= bounds[p + 1]:
+                p += 1
+            if p0 < 0:
+                p0 = p
+            elif p != p0:
+                spans = True
+        if spans:
+            for c in range(3):
+                band[faces[f, c]] = True
+    near = 0
+    for f in range(faces.shape[0]):
+        if face_alive[f] and (band[faces[f, 0]] or band[faces[f, 1]] or band[faces[f, 2]]):
+            near += 1
+    return band, near
+
+
+@dataclass
+class _Refs:
+    """Vertex → incident faces (runs in one array that new fans are appended to)."""
+
+    start: np.ndarray
+    count: np.ndarray
+    face: np.ndarray
+    corner: np.ndarray
+    used: int
+
+    def compact(self, faces, face_alive, n: int, room: int) -> None:
+        """Rebuild from the live faces, with ``room`` entries in all."""
+        self.start, self.count, self.face, self.corner, self.used = _build_refs(
+            faces, face_alive, n, room
+        )
+
+
+class _Kernel:
+    """The engine's working arrays, and the two ways of running collapses on them."""
+
+    def __init__(self, pos, Q, sal, seam, wedge, faces, face_alive, refs, alive, blocked,
+                 boundary, parent, bestkey, partner, key2, partner2, hpos, cq, cs, flip_cos,
+                 has_seams):  # fmt: skip
+        self.pos, self.Q, self.sal, self.seam, self.wedge = pos, Q, sal, seam, wedge
+        self.faces, self.face_alive, self.refs = faces, face_alive, refs
+        self.alive, self.blocked, self.boundary, self.parent = alive, blocked, boundary, parent
+        self.bestkey, self.partner, self.key2, self.partner2 = bestkey, partner, key2, partner2
+        self.hpos, self.cq, self.cs, self.flip_cos = hpos, cq, cs, flip_cos
+        self.has_seams = has_seams
+        n = len(pos)
+        self.n = n
+        self.mark = np.full(n, -1, dtype=np.int64)
+        seen = n if has_seams else 1
+        self.wv_seen = np.empty(seen, dtype=np.int64)
+        self.ww_seen = np.empty(seen, dtype=np.int64)
+        self.seams_relaxed = False
+
+    def rebuild_heap(self, H, vlo, vhi, blocked=None) -> int:
+        r = self.refs
+        return _rebuild_heap(
+            self.pos, self.Q, self.sal, self.seam, self.faces, self.face_alive, r.start, r.count,
+            r.face, self.alive, self.blocked if blocked is None else blocked, self.bestkey,
+            self.partner, self.key2, self.partner2, H, self.hpos, self.cq, self.cs, vlo, vhi,
+        )  # fmt: skip
+
+    def run(self, H, state, target, blocked=None, max_key=np.inf, mark=None, seen=None) -> int:
+        r = self.refs
+        wv, ww = seen if seen is not None else (self.wv_seen, self.ww_seen)
+        return _run(
+            self.pos, self.Q, self.sal, self.seam, self.wedge, self.faces, self.face_alive,
+            r.start, r.count, r.face, r.corner, self.alive,
+            self.blocked if blocked is None else blocked, self.boundary, self.parent,
+            self.bestkey, self.partner, self.key2, self.partner2, H, self.hpos, state, target,
+            self.cq, self.cs, self.flip_cos, self.has_seams, max_key,
+            self.mark if mark is None else mark, wv, ww,
+        )  # fmt: skip
+
+    def compact_refs(self, state, live_faces: int) -> None:
+        self.refs.compact(self.faces, self.face_alive, self.n, 2 * 3 * live_faces + 1024)
+        state[2] = self.refs.used
+        state[5] = len(self.refs.face)
+
+    def serial(self, state, H, target: int) -> None:
+        """Collapse down to ``target`` faces from the global heap in H."""
+        last_rebuild_collapses = -1
+        while True:
+            code = self.run(H, state, target)
+            if code == _DONE:
+                return
+            if code == _REFS_FULL:
+                self.compact_refs(state, int(state[1]))
+                continue
+            # heap empty: every remaining vertex was parked by a rejection;
+            # rebuild once per run of progress.
+            if state[3] == last_rebuild_collapses:
+                if self.seam.shape[0] == 0:
+                    return
+                # Nothing collapses while seams are protected (e.g. per-face colours
+                # make every vertex a seam corner): the target wins, seams are no
+                # longer protected (wedges are still carried). Where no collapse is
+                # valid at all, the rebuild below finds none either and the run ends.
+                self.seam = np.zeros(0, dtype=bool)
+                self.seams_relaxed = True
+            last_rebuild_collapses = int(state[3])
+            state[0] = self.rebuild_heap(H, 0, self.n)
+
+    def partitioned(self, state, target: int, parts: int, pool) -> bool:
+        """Most of the way to ``target`` on ``parts`` threads (see :func:`collapse`).
+
+        The vertices (in curve order) are cut into ``parts`` index ranges; every
+        vertex of a face that spans two ranges is locked, so the runs touch
+        disjoint vertices, faces, heap nodes and refs regions and never meet.
+        They advance in rounds up to a common key limit, so together they take
+        the collapses one global heap would take, in another interleaving. They
+        stop ``reserve`` faces short of the target, the faces the interface
+        band would lose at the target's density, which the serial pass then
+        removes with the band unlocked.
+        """
+        n, faces_left = self.n, int(state[1])
+        if faces_left - target < _PARALLEL_MIN_FACES:
+            return False
+        bounds = _ranges(n, parts)
+        band, near_band = _interface_band(self.faces, self.face_alive, bounds, n)
+        stop = target + int(np.ceil(near_band * (1.0 - target / faces_left))) + 64
+        if faces_left - stop < _PARALLEL_MIN_FACES:
+            return False
+        lock = self.blocked | band
+        self.compact_refs(state, faces_left)
+        heaps = [np.empty((bounds[p + 1] - bounds[p] + _H0 + 1, 2), dtype=np.int64)
+                 for p in range(parts)]  # fmt: skip
+        marks = [self.mark] + [np.full(n, -1, dtype=np.int64) for _ in range(parts - 1)]
+        seens = [(self.wv_seen, self.ww_seen)] + [
+            (np.empty_like(self.wv_seen), np.empty_like(self.ww_seen)) for _ in range(parts - 1)
+        ]
+        states = [np.array([0, 0, 0, 0, state[4] if p == 0 else n + 1, 0], dtype=np.int64)
+                  for p in range(parts)]  # fmt: skip
+
+        def regions():
+            r = self.refs
+            edges = np.linspace(r.used, len(r.face), parts + 1).astype(np.int64)
+            for p, st in enumerate(states):
+                st[2], st[5] = edges[p], edges[p + 1]
+
+        regions()
+        sizes = pool.map(lambda p: self.rebuild_heap(heaps[p], bounds[p], bounds[p + 1], lock),
+                         range(parts))  # fmt: skip
+        for st, size in zip(states, sizes, strict=True):
+            st[0] = size
+        keybuf = np.empty(1, dtype=np.int64)
+        while faces_left > stop:
+            tops = []
+            for h, st in zip(heaps, states, strict=True):
+                keybuf[0] = h[_H0, 0]
+                tops.append(float(keybuf.view(np.float64)[0]) if st[0] > 0 else np.inf)
+            lowest = min(tops)
+            if not np.isfinite(lowest):
+                break
+            max_key = lowest * _ROUND_SLACK
+            share = -(-(faces_left - stop) // parts)
+            for st in states:
+                st[1] = share
+
+            def one(p, max_key=max_key):
+                return self.run(heaps[p], states[p], 0, lock, max_key, marks[p], seens[p])
+
+            codes = list(pool.map(one, range(parts)))
+            faces_left -= sum(share - int(st[1]) for st in states)
+            if _REFS_FULL in codes:
+                self.compact_refs(state, faces_left)
+                regions()
+        state[1] = faces_left
+        state[3] += sum(int(st[3]) for st in states)
+        state[4] = states[0][4]
+        self.compact_refs(state, faces_left)
+        return True
 
 
 def _seam_flags(faces, wedge, n):

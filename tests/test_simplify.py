@@ -608,10 +608,8 @@ def bump20k():
 
 
 @pytest.mark.parametrize("name", ENGINE)
-def test_partitioned_pass_keeps_targets_topology_and_quality(bump20k, partitioned, name,
-                                                             monkeypatch):  # fmt: skip
-    from workers.metrics import error_report
-
+def test_partitioned_pass_keeps_targets_topology_and_determinism(bump20k, partitioned, name,
+                                                                 monkeypatch):  # fmt: skip
     mesh, saliency = bump20k
     s = get(name)
     lod = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
@@ -625,18 +623,39 @@ def test_partitioned_pass_keeps_targets_topology_and_quality(bump20k, partitione
     # Deterministic: the rounds do not depend on thread timing.
     again = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
     assert np.array_equal(again.faces, lod.faces) and np.array_equal(again.vertices, lod.vertices)
-    # The collapses one heap would take, up to the stopping point and the band:
-    # the error stays that of the one-thread run (measured within ±3 % here; on
-    # a 5K-face sphere to 400 faces, where near-equal keys abound, within ±12 %).
     monkeypatch.setenv("SALIENCE_SIMPLIFY_THREADS", "1")
     single = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
     assert partitioned == [True, True]  # one thread never tries the pass
-    e2 = error_report(mesh, saliency, out)
-    e1 = error_report(mesh, saliency, trimesh.Trimesh(single.vertices, single.faces,
-                                                      process=False))  # fmt: skip
-    assert e2["hausdorff"]["mean"] <= 1.1 * e1["hausdorff"]["mean"]
-    assert e2["salient_region"]["mean"] <= 1.1 * e1["salient_region"]["mean"]
     assert not np.array_equal(single.faces, lod.faces)  # it did take another path
+
+
+@pytest.mark.parametrize("name", ENGINE)
+def test_partitioned_pass_has_the_error_of_one_heap(partitioned, name, monkeypatch):
+    # The rounds take the collapses one heap would take, up to the stopping point
+    # and the band, in another order; on a sphere, where near-equal keys abound,
+    # any change of order moves the error of one run by up to ±9 % (measured), so
+    # the check is over three bumps: no bias, and no run far off.
+    from workers.metrics import error_report
+
+    s = get(name)
+    ratios = []
+    for direction in ((0, 0, 1), (1, 0, 0), (0.3, 0.5, 0.8)):
+        mesh = bumpy_sphere(subdivisions=5, direction=direction)  # 20480 faces
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
+        sal = np.exp(-((np.arccos(np.clip(unit @ d, -1, 1)) / 0.3) ** 2))
+        errors = []
+        for threads in ("1", "2"):
+            monkeypatch.setenv("SALIENCE_SIMPLIFY_THREADS", threads)
+            lod = s.simplify(mesh, sal, len(mesh.faces) // 12, s.params(), null_progress)
+            rep = error_report(mesh, sal, trimesh.Trimesh(lod.vertices, lod.faces,
+                                                          process=False))  # fmt: skip
+            errors.append((rep["hausdorff"]["mean"], rep["salient_region"]["mean"]))
+        ratios.append(np.divide(errors[1], errors[0]))
+    assert partitioned == [True, True, True]
+    ratios = np.array(ratios)
+    assert np.all(ratios < 1.2)
+    assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
 
 
 def test_partitioned_pass_keeps_preserved_vertices(bump, partitioned):

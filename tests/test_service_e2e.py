@@ -15,6 +15,7 @@ import trimesh
 from tests.conftest import start_embedded
 from tests.gltf_validator import assert_valid_glb
 from tests.meshes import bump_vertices, bumpy_sphere, encode, sphere
+from workers.config import available_cores
 
 pytestmark = pytest.mark.slow
 
@@ -247,6 +248,8 @@ def test_report_records_spec_and_stats(embedded):
     report = json.loads(embedded.http.get(
         f"/v1/jobs/{job['id']}/artifacts/report.json").content)
     assert report["stats"]["input_vertices"] == 162
+    # Two worker processes share the cores: each job gets cores ÷ 2 threads.
+    assert report["stats"]["threads"] == max(1, available_cores() // 2)
     assert report["spec"]["color_by"] == "lee2005"
     assert set(report["timings_s"]) >= {"load", "repair", "lee2005"}
 

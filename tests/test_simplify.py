@@ -588,7 +588,7 @@ def partitioned(monkeypatch):
     from workers.simplify import engine
 
     monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
-    monkeypatch.setenv("SALIENCE_SIMPLIFY_THREADS", "2")
+    monkeypatch.setenv("SALIENCE_THREADS", "2")
     ran: list[bool] = []
     original = engine._Kernel.partitioned
 
@@ -623,7 +623,7 @@ def test_partitioned_pass_keeps_targets_topology_and_determinism(bump20k, partit
     # Deterministic: the rounds do not depend on thread timing.
     again = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
     assert np.array_equal(again.faces, lod.faces) and np.array_equal(again.vertices, lod.vertices)
-    monkeypatch.setenv("SALIENCE_SIMPLIFY_THREADS", "1")
+    monkeypatch.setenv("SALIENCE_THREADS", "1")
     single = s.simplify(mesh, saliency, 1600, s.params(), null_progress)
     assert partitioned == [True, True]  # one thread never tries the pass
     assert not np.array_equal(single.faces, lod.faces)  # it did take another path
@@ -646,7 +646,7 @@ def test_partitioned_pass_has_the_error_of_one_heap(partitioned, name, monkeypat
         sal = np.exp(-((np.arccos(np.clip(unit @ d, -1, 1)) / 0.3) ** 2))
         errors = []
         for threads in ("1", "2"):
-            monkeypatch.setenv("SALIENCE_SIMPLIFY_THREADS", threads)
+            monkeypatch.setenv("SALIENCE_THREADS", threads)
             lod = s.simplify(mesh, sal, len(mesh.faces) // 12, s.params(), null_progress)
             rep = error_report(mesh, sal, trimesh.Trimesh(lod.vertices, lod.faces,
                                                           process=False))  # fmt: skip

@@ -153,9 +153,16 @@ def test_float32_maps_match_float64_on_a_2000_vertex_proxy():
     assert pearson(single, double) >= 0.999
 
 
-def test_concurrent_decompositions_give_the_same_map(small_creature, small_creature_saliency):
+def test_concurrent_decompositions_and_blas_threads_give_the_same_map(small_creature,
+                                                                      monkeypatch):  # fmt: skip
+    monkeypatch.setenv("SALIENCE_THREADS", "1")
+    one = compute(small_creature, Params(proxy_vertices=400))
     both = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=2))
-    np.testing.assert_array_equal(both, small_creature_saliency)
+    np.testing.assert_array_equal(both, one)
+    # Two BLAS threads sum in another order: the same map up to round-off.
+    monkeypatch.setenv("SALIENCE_THREADS", "2")
+    threaded = compute(small_creature, Params(proxy_vertices=400))
+    np.testing.assert_allclose(threaded, one, rtol=0, atol=1e-6)
 
 
 # --- the paper's properties ------------------------------------------------------------

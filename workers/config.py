@@ -77,19 +77,26 @@ def attention_model_path() -> Path | None:
     return Path(raw).expanduser() if raw else None
 
 
-def simplify_threads() -> int:
-    """Threads one simplification uses (``SALIENCE_SIMPLIFY_THREADS``; default: the
-    CPU cores this process may run on)."""
-    raw = _env("SIMPLIFY_THREADS")
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def job_threads() -> int:
+    """Threads one job may use (``SALIENCE_THREADS``): the engine simplifiers'
+    partitions and the BLAS threads of spectral saliency. Default: every available
+    core; ``salience serve`` / ``worker`` set it to cores ÷ worker processes."""
+    raw = _env("THREADS")
     if raw is None:
-        try:
-            return max(1, len(os.sched_getaffinity(0)))
-        except AttributeError:  # not on Linux
-            return max(1, os.cpu_count() or 1)
+        return available_cores()
     try:
         value = int(raw)
     except ValueError as exc:
-        raise ValueError(f"SALIENCE_SIMPLIFY_THREADS must be an integer, got {raw!r}") from exc
+        raise ValueError(f"SALIENCE_THREADS must be an integer, got {raw!r}") from exc
     if value < 1:
-        raise ValueError(f"SALIENCE_SIMPLIFY_THREADS must be at least 1, got {value}")
+        raise ValueError(f"SALIENCE_THREADS must be at least 1, got {value}")
     return value

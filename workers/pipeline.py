@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from workers.config import job_threads
 from workers.mesh.errors import MeshError
 from workers.mesh.export import export_npz, export_saliency_glb
 from workers.mesh.load import load_mesh
@@ -90,6 +91,7 @@ def run_pipeline(
         "bbox_diagonal": float(np.linalg.norm(np.ptp(surface.mesh.vertices, axis=0))),
         **surface.stats,
         "load_notes": loaded.notes,
+        "threads": job_threads(),
     }
 
     on_surface: dict[str, np.ndarray] = {}

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from huey import Huey, RedisHuey, SqliteHuey
 from huey.consumer import Consumer, ConsumerStopped
 
-from workers.config import Settings, load_settings
+from workers.config import Settings, available_cores, load_settings
 from workers.store.blobs import BlobStore
 from workers.store.jobstore import JobStore
 
@@ -157,6 +157,9 @@ def _reaper_loop(ctx: Context, stop: threading.Event) -> None:
 def run_consumer(settings: Settings, processes: int) -> None:
     """Run ``processes`` worker processes until SIGINT/SIGTERM, plus the lease reaper."""
     global _worker_context
+    # Each worker process's jobs get their share of the cores (unless set): threads
+    # beyond it only contend with the other workers' jobs.
+    os.environ.setdefault("SALIENCE_THREADS", str(max(1, available_cores() // max(processes, 1))))
     # Import the heavy modules once here so forked workers start warm.
     from workers.pipeline import warm_up
 

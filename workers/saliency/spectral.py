@@ -18,7 +18,6 @@ tests and ``benchmarks/spectral.py`` check the fast path against.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -29,6 +28,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from threadpoolctl import threadpool_limits
 
+from workers.config import job_threads
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
 from workers.geometry.laplacian import (
     gaussian_smooth_points,
@@ -164,9 +164,10 @@ class Params(BaseModel):
         ge=0,
         le=16,
         description=(
-            "How many of the ten decompositions run at once in threads, each with "
-            "single-threaded BLAS; 0 = one per CPU core. 1 measured as fast as 2 on the "
-            "shared 2-core machine (see Notes)."
+            "How many of the ten decompositions run at once in threads, sharing the "
+            "job's SALIENCE_THREADS as BLAS threads; 0 = one per thread. 1 (one "
+            "decomposition with all threads) measured fastest on the 2-core machine "
+            "(see Notes)."
         ),
     )
     log_floor: float = Field(
@@ -402,12 +403,14 @@ def proxy_saliency(
             p.eigensolver,
         )
 
-    workers = p.parallel_spectra or os.cpu_count() or 1
+    budget = job_threads()
+    workers = p.parallel_spectra or budget
     done: dict[bytes, NDArray[np.float64]] = {}
     progress(0.0, f"spectrum 0/{len(unique)}")
-    # Single-threaded BLAS in each of `workers` concurrent decompositions (LAPACK
-    # releases the GIL); see Notes of compute for the measurement.
-    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(workers) as pool:
+    # The job's threads shared out: `workers` concurrent decompositions (LAPACK
+    # releases the GIL), each with the rest as BLAS threads; see Notes of compute.
+    blas = max(1, budget // workers)
+    with threadpool_limits(limits=blas, user_api="blas"), ThreadPoolExecutor(workers) as pool:
         for idx, (key, s) in enumerate(
             zip(unique, pool.map(one, unique.values()), strict=True)
         ):
@@ -611,11 +614,14 @@ def compute(
       a 10K creature at m = 2,000, 0.99996 on rocker-arm, 0.9998 on igea. Below
       1,000 vertices the cost is small and float64 keeps the 1e-6 equality with
       the straightforward implementation.
-    - **Single-threaded BLAS.** On the shared 2-core machine OpenBLAS with two
-      threads was 1.1–3.5× *slower* than one (its threads spin while the other
-      core is busy); two decompositions at once in threads (``parallel_spectra=2``)
-      were no faster than one after the other (5.5–7.6 vs 5.2–6.6 s for four,
-      load 2.3–3.0), so the default is 1; on idle cores 2 may help.
+    - **BLAS threads.** One decomposition at a time, with the job's
+      ``SALIENCE_THREADS`` as BLAS threads. On the quiet 2-core machine two
+      threads take igea (m = 2,000) from 6.3–6.8 s to 5.2–5.7 s; two concurrent
+      single-threaded decompositions (``parallel_spectra=2``) were no faster
+      (6.4–6.8 s): the reduction is bound by memory bandwidth. Under load OpenBLAS
+      threads spin while the other core is busy (two threads measured 1.1–3.5×
+      slower than one then), so the service gives each worker process's jobs
+      cores ÷ workers threads.
 
     Measured per decomposition at m = 2,000, single-threaded, load 4.3: syevd
     float64 5.2 s; reduction 2.2 s (float32 1.3 s) + tridiagonal D&C 1.2 s

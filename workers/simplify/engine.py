@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from workers.config import simplify_threads
+from workers.config import job_threads
 from workers.progress import Progress, null_progress
 
 #: A collapse is rejected when a surviving face's unit normal would turn so that
@@ -1089,7 +1089,7 @@ def collapse(
     flip_cos : float
         Minimum cosine between a face's normal before and after a collapse.
     threads : int, optional
-        Threads for the partitioned pass (default: ``SALIENCE_SIMPLIFY_THREADS``,
+        Threads for the partitioned pass (default: ``SALIENCE_THREADS``,
         else the CPU cores available); 1 runs everything on one heap.
     wedges : (m, 3) int array, optional
         Attribute copy (wedge) of each face corner: equal ids where the input
@@ -1193,7 +1193,7 @@ def collapse(
     +15 % error at 1 % of the faces. The one-pass quadric build below saves
     77 MB of temporaries at 1M faces but no time.
     """
-    workers = max(1, int(threads if threads is not None else simplify_threads()))
+    workers = max(1, int(threads if threads is not None else job_threads()))
     with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
         return _collapse(
             vertices, faces, targets, weights, saliency, locked, alpha, mu, boundary_weight,

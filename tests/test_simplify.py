@@ -668,3 +668,24 @@ def test_partitioned_pass_keeps_preserved_vertices(bump, partitioned):
     at = {int(s): i for i, s in enumerate(lod.source)}
     idx = [at[int(v)] for v in np.flatnonzero(locked)]
     assert np.allclose(lod.vertices[idx], mesh.vertices[np.flatnonzero(locked)])
+
+
+def test_partitioned_levels_of_a_chain_stay_closed_and_manifold(bump20k, partitioned,
+                                                                monkeypatch):  # fmt: skip
+    # Each level partitions again, starting from the previous level's heap and refs
+    # (here without compacting the refs first, so the runs' regions must start
+    # after everything the previous level appended).
+    from workers.simplify import engine
+
+    monkeypatch.setattr(engine, "_PARTITION_FREE_REFS", 0)
+    mesh, saliency = bump20k
+    targets = [12000, 6000, 3000, 1500]
+    for name in ENGINE:
+        chain = lod_chain(mesh, saliency, targets, get(name))
+        for target, lod in zip(targets, chain, strict=True):
+            assert abs(len(lod.faces) - target) <= 0.01 * target
+            out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
+            assert np.all(_edge_counts(lod.faces) == 2)
+            assert out.is_winding_consistent and out.euler_number == 2
+            assert np.all(np.einsum("ij,ij->i", out.triangles_center, out.face_normals) > 0)
+    assert partitioned == [True] * (len(targets) * len(ENGINE))

@@ -50,6 +50,9 @@ _KEY_LIMIT = 3
 # The partitioned pass (see collapse) runs when it would remove at least this many
 # faces; below, thread start-up and the interface band are not worth it.
 _PARALLEL_MIN_FACES = 50_000
+# The partitioned pass compacts the refs first when fewer than this many free
+# entries per live face are left (a run that fills its region compacts anyway).
+_PARTITION_FREE_REFS = 3
 # Each round of the partitioned pass collapses keys up to this factor above the
 # cheapest key of all partitions.
 _ROUND_SLACK = 1.5
@@ -1304,9 +1307,9 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
     ordered = sorted((int(t) for t in targets), reverse=True)
     for i, target in enumerate(ordered):
         target = max(int(target), 0)
-        split = pool is not None and kernel.partitioned(state, target, workers, pool)
-        if i == 0 or split:
-            progress(0.1 if i == 0 else i / len(ordered), "edge heap")
+        split = pool is not None and kernel.partitioned(state, H, target, workers, pool)
+        if i == 0 and not split:
+            progress(0.1, "edge heap")
             state[0] = kernel.rebuild_heap(H, 0, n)
         kernel.serial(state, H, target)
         snap = _snapshot(pos * diag + centre, faces_w, face_alive, sal)
@@ -1326,8 +1329,9 @@ def _ranges(n: int, parts: int) -> np.ndarray:
 
 @nb.njit(cache=True)
 def _interface_band(faces, face_alive, bounds, n):
-    """Vertices of live faces whose corners lie in different ranges of ``bounds``,
-    and the number of live faces touching one of them."""
+    """Vertices of live faces whose corners lie in different ranges of ``bounds``
+    (the band); the vertices of live faces touching the band (the band and its
+    ring); and the number of those faces."""
     band = np.zeros(n, dtype=np.bool_)
     last = bounds.shape[0] - 2
     for f in range(faces.shape[0]):
@@ -1347,11 +1351,60 @@ def _interface_band(faces, face_alive, bounds, n):
         if spans:
             for c in range(3):
                 band[faces[f, c]] = True
+    ring = np.zeros(n, dtype=np.bool_)
     near = 0
     for f in range(faces.shape[0]):
         if face_alive[f] and (band[faces[f, 0]] or band[faces[f, 1]] or band[faces[f, 2]]):
             near += 1
-    return band, near
+            for c in range(3):
+                ring[faces[f, c]] = True
+    return band, ring, near
+
+
+@nb.njit(cache=True, nogil=True)
+def _rescore(vertices, pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, alive,
+             blocked, bestkey, partner, key2, partner2, cq, cs):  # fmt: skip
+    """Recompute the two best edges of the given vertices (none for dead or
+    blocked ones) under the current ``blocked``."""
+    mark = np.full(pos.shape[0], -1, dtype=np.int64)
+    nbr = np.empty(64, dtype=np.int64)
+    tmpq = np.empty(10)
+    tmpp = np.empty(3)
+    tick = 0
+    for v in vertices:
+        if not alive[v] or blocked[v]:
+            partner[v] = -1
+            partner2[v] = -1
+            continue
+        tick += 1
+        k, p, k2, p2, nbr = _best_two(
+            v, pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face, blocked, mark,
+            tick, nbr, cq, cs, tmpq, tmpp,
+        )  # fmt: skip
+        bestkey[v] = k
+        partner[v] = p
+        key2[v] = k2
+        partner2[v] = p2
+
+
+@nb.njit(cache=True, nogil=True)
+def _heap_from_bests(alive, blocked, bestkey, partner, H, hpos, vlo, vhi):
+    """Heapify the live, unblocked vertices of [vlo, vhi) that have a best edge,
+    keyed by it (their bests must be current). Returns the heap size."""
+    kbuf = np.empty(1)
+    kbits = kbuf.view(np.int64)
+    size = 0
+    for v in range(vlo, vhi):
+        hpos[v] = -1
+        if alive[v] and not blocked[v] and partner[v] >= 0:
+            kbuf[0] = bestkey[v]
+            H[size + _H0, 0] = kbits[0]
+            H[size + _H0, 1] = v
+            hpos[v] = size
+            size += 1
+    for i in range((size - 2) // _ARITY, -1, -1):
+        _sift_down(H, hpos, i, size)
+    return size
 
 
 @dataclass
@@ -1390,8 +1443,23 @@ class _Kernel:
         self.wv_seen = np.empty(seen, dtype=np.int64)
         self.ww_seen = np.empty(seen, dtype=np.int64)
         self.seams_relaxed = False
+        # Whether every vertex's best edges are current (after the first heap build).
+        self.scored = False
+
+    def rescore(self, vertices, blocked) -> None:
+        r = self.refs
+        _rescore(
+            vertices, self.pos, self.Q, self.sal, self.seam, self.faces, self.face_alive,
+            r.start, r.count, r.face, self.alive, blocked, self.bestkey, self.partner,
+            self.key2, self.partner2, self.cq, self.cs,
+        )  # fmt: skip
+
+    def heap_from_bests(self, H, vlo, vhi, blocked) -> int:
+        return _heap_from_bests(self.alive, blocked, self.bestkey, self.partner, H, self.hpos,
+                                vlo, vhi)  # fmt: skip
 
     def rebuild_heap(self, H, vlo, vhi, blocked=None) -> int:
+        self.scored = True
         r = self.refs
         return _rebuild_heap(
             self.pos, self.Q, self.sal, self.seam, self.faces, self.face_alive, r.start, r.count,
@@ -1440,7 +1508,7 @@ class _Kernel:
             last_rebuild_collapses = int(state[3])
             state[0] = self.rebuild_heap(H, 0, self.n)
 
-    def partitioned(self, state, target: int, parts: int, pool) -> bool:
+    def partitioned(self, state, H, target: int, parts: int, pool) -> bool:
         """Most of the way to ``target`` on ``parts`` threads (see :func:`collapse`).
 
         The vertices (in curve order) are cut into ``parts`` index ranges; every
@@ -1456,12 +1524,15 @@ class _Kernel:
         if faces_left - target < _PARALLEL_MIN_FACES:
             return False
         bounds = _ranges(n, parts)
-        band, near_band = _interface_band(self.faces, self.face_alive, bounds, n)
+        band, ring, near_band = _interface_band(self.faces, self.face_alive, bounds, n)
         stop = target + int(np.ceil(near_band * (1.0 - target / faces_left))) + 64
         if faces_left - stop < _PARALLEL_MIN_FACES:
             return False
         lock = self.blocked | band
-        self.compact_refs(state, faces_left)
+        ring_vertices = np.flatnonzero(ring)
+        # Free refs are those after the last append (state[2]); compact if short.
+        if len(self.refs.face) - int(state[2]) < _PARTITION_FREE_REFS * faces_left:
+            self.compact_refs(state, faces_left)
         heaps = [np.empty((bounds[p + 1] - bounds[p] + _H0 + 1, 2), dtype=np.int64)
                  for p in range(parts)]  # fmt: skip
         marks = [self.mark] + [np.full(n, -1, dtype=np.int64) for _ in range(parts - 1)]
@@ -1471,16 +1542,19 @@ class _Kernel:
         states = [np.array([0, 0, 0, 0, state[4] if p == 0 else n + 1, 0], dtype=np.int64)
                   for p in range(parts)]  # fmt: skip
 
-        def regions():
-            r = self.refs
-            edges = np.linspace(r.used, len(r.face), parts + 1).astype(np.int64)
+        def regions():  # the free refs, state[2] on, split between the runs
+            edges = np.linspace(int(state[2]), len(self.refs.face), parts + 1).astype(np.int64)
             for p, st in enumerate(states):
                 st[2], st[5] = edges[p], edges[p + 1]
 
         regions()
-        sizes = pool.map(lambda p: self.rebuild_heap(heaps[p], bounds[p], bounds[p + 1], lock),
-                         range(parts))  # fmt: skip
-        for st, size in zip(states, sizes, strict=True):
+        if self.scored:
+            # Bests are current except next to the band, whose edges are now blocked.
+            self.rescore(ring_vertices, lock)
+            build = lambda p: self.heap_from_bests(heaps[p], bounds[p], bounds[p + 1], lock)  # noqa: E731
+        else:
+            build = lambda p: self.rebuild_heap(heaps[p], bounds[p], bounds[p + 1], lock)  # noqa: E731
+        for st, size in zip(states, pool.map(build, range(parts)), strict=True):
             st[0] = size
         keybuf = np.empty(1, dtype=np.int64)
         while faces_left > stop:
@@ -1507,7 +1581,12 @@ class _Kernel:
         state[1] = faces_left
         state[3] += sum(int(st[3]) for st in states)
         state[4] = states[0][4]
-        self.compact_refs(state, faces_left)
+        # The serial pass appends fans after the last region's (earlier regions'
+        # slack is left unused until the next compaction).
+        state[2], state[5] = states[-1][2], len(self.refs.face)
+        # Unlock the band: its vertices and their ring get their bests back.
+        self.rescore(ring_vertices, self.blocked)
+        state[0] = self.heap_from_bests(H, 0, n, self.blocked)
         return True
 
 

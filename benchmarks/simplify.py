@@ -7,8 +7,13 @@ faces, median of ``--repeats`` runs, on real meshes and on igea subdivided to
 ~1M faces (midpoint subdivision once, 1.07M) and ~4M faces (twice, 4.3M). The
 subdivided meshes' saliency is igea's Lee 2005 map carried to each new vertex
 from its nearest original vertex (saliency time is not part of any timing).
-Also 4-level LOD chains (50/20/10/5 % and 10/5/2/1 %) against their finest
-level alone.
+Midpoint subdivision leaves flat four-triangle patches, whose collapses cost
+nothing (70 % of the collapses to 10 % on the 1M mesh have key 0), so igea
+Loop-subdivided once (1.07M faces, smooth, no zero-cost collapses) is timed
+too. ``saliency_weighted`` runs on ``SALIENCE_THREADS`` threads (default: all
+cores; fast-simplification uses one); the "sw 1 thread" column is the same
+run on one. Also 4-level LOD chains (50/20/10/5 % and 10/5/2/1 %) against their
+finest level alone.
 
 Targets: ``saliency_weighted`` ≤ 1.5× fast-simplification at 1M faces; a
 4-level chain ≤ 1.5× its finest level alone.
@@ -28,6 +33,7 @@ Usage: ``.venv/bin/python benchmarks/simplify.py [--repeats 3] [--no-4m] [--quic
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -40,6 +46,7 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from workers.config import job_threads  # noqa: E402
 from workers.mesh.repair import prepare_surface  # noqa: E402
 from workers.metrics import error_report  # noqa: E402
 from workers.progress import null_progress  # noqa: E402
@@ -96,6 +103,17 @@ def speed(label, mesh, sal, repeats, peer_pml):
             lambda s=s: s.simplify(mesh, sal, target, s.params(), null_progress), repeats
         )  # noqa: E501
         row[name + "_faces"] = len(lod.faces)
+    s = get("saliency_weighted")
+    previous = os.environ.get("SALIENCE_THREADS")
+    os.environ["SALIENCE_THREADS"] = "1"
+    try:
+        row["sw_1"], _ = timed(lambda: s.simplify(mesh, sal, target, s.params(), null_progress),
+                               repeats)  # fmt: skip
+    finally:
+        if previous is None:
+            del os.environ["SALIENCE_THREADS"]
+        else:
+            os.environ["SALIENCE_THREADS"] = previous
     if peer_pml:
         row["pymeshlab"], _ = timed(lambda: pymeshlab_simplify(mesh, sal, target), 1)
     return row
@@ -158,7 +176,7 @@ def main() -> None:
         t = time.perf_counter()
         sal[label] = saliency_of(meshes[label])
         print(f"{label}: {len(meshes[label].faces)} faces, lee2005 {time.perf_counter() - t:.1f} s")
-    big = {"igea-1M": meshes["igea"].subdivide()}
+    big = {"igea-1M": meshes["igea"].subdivide(), "igea-1M-loop": meshes["igea"].subdivide_loop(1)}
     if not args.no_4m:
         big["igea-4M"] = big["igea-1M"].subdivide()
     tree = cKDTree(meshes["igea"].vertices)
@@ -166,13 +184,15 @@ def main() -> None:
         meshes[label] = m
         sal[label] = sal["igea"][tree.query(m.vertices)[1]]
 
-    print("\n## Speed to 10% of faces (median of", args.repeats, "runs, seconds)\n")
-    head = "| mesh | faces | qem | saliency_weighted | blended | preserve | sw / qem |"
+    print("\n## Speed to 10% of faces (median of", args.repeats, "runs, seconds;",
+          f"engine threads: {job_threads()})\n")  # fmt: skip
+    head = ("| mesh | faces | qem | saliency_weighted | blended | preserve | sw / qem "
+            "| sw 1 thread | sw 1 thread / qem |")  # fmt: skip
     if peer_pml:
         head += " pymeshlab (1 run) |"
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
-    labels = ["igea", "igea-1M", "igea-4M"] if args.quick else list(meshes)
+    labels = ["igea", "igea-1M", "igea-1M-loop", "igea-4M"] if args.quick else list(meshes)
     for label in labels:
         if label not in meshes:
             continue
@@ -180,7 +200,8 @@ def main() -> None:
         r = speed(label, meshes[label], sal[label], reps, peer_pml)
         line = (f"| {label} | {r['faces']} | {r['qem']:.3f} | {r['saliency_weighted']:.3f} | "
                 f"{r['blended']:.3f} | {r['preserve']:.3f} | "
-                f"{r['saliency_weighted'] / r['qem']:.2f}× |")  # fmt: skip
+                f"{r['saliency_weighted'] / r['qem']:.2f}× | {r['sw_1']:.3f} | "
+                f"{r['sw_1'] / r['qem']:.2f}× |")  # fmt: skip
         if peer_pml:
             line += f" {r['pymeshlab']:.2f} |"
         print(line, flush=True)
@@ -192,7 +213,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for fractions in ((0.5, 0.2, 0.1, 0.05), (0.1, 0.05, 0.02, 0.01)):
         levels = "/".join(f"{f:.0%}" for f in fractions)
-        for label in ("igea", "igea-1M"):
+        for label in ("igea", "igea-1M", "igea-1M-loop"):
             c = chain_speed(label, meshes[label], sal[label], args.repeats, fractions)
             for name in ("qem", "saliency_weighted"):
                 fine, ch = c[name]

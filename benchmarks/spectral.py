@@ -134,8 +134,10 @@ def main() -> None:
         return
 
     run("--prepare", *a.only)
+    from workers.config import job_threads
+
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start; "
-          f"best of {a.repeats} run(s)")
+          f"best of {a.repeats} run(s); BLAS threads (SALIENCE_THREADS): {job_threads()}")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.only:

@@ -1141,9 +1141,12 @@ def collapse(
     another interleaving, and they stop a reserve short of the target: the
     faces touching the band times the level's reduction, what the band would
     lose at the target's density. The band is then unlocked and one global heap
-    finishes the level. Measured on igea subdivided to 1.07M faces → 10 % (Lee
-    weights): 2.48 s → 1.73 s on the 2-core machine, 63 rounds, and Hausdorff
-    mean and salient-region error equal to the one-thread run's within 1 %.
+    finishes the level; the next level partitions again from the current best
+    edges (only the band's ring is re-scored). ``benchmarks/simplify.py`` on
+    the 2-core machine, Lee weights, 1.07M faces → 10 %: one thread 2.63 s, two
+    1.70 s on midpoint-subdivided igea (64 rounds, 95 % of the rounds' time on
+    both cores; Hausdorff mean and salient-region error equal to the
+    one-thread run's within 1 %); 4.60 s → 2.54 s on Loop-subdivided igea.
 
     Face quadrics are weighted by face area (Garland and Heckbert 1997 leave the
     weighting open; area weighting makes the error independent of tessellation
@@ -1307,7 +1310,11 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
     ordered = sorted((int(t) for t in targets), reverse=True)
     for i, target in enumerate(ordered):
         target = max(int(target), 0)
-        split = pool is not None and kernel.partitioned(state, H, target, workers, pool)
+        def report(x, i=i):
+            progress((i + x) / len(ordered), f"level {i + 1}/{len(ordered)}")
+
+        split = pool is not None and kernel.partitioned(state, H, target, workers, pool,
+                                                        report)  # fmt: skip
         if i == 0 and not split:
             progress(0.1, "edge heap")
             state[0] = kernel.rebuild_heap(H, 0, n)
@@ -1508,7 +1515,7 @@ class _Kernel:
             last_rebuild_collapses = int(state[3])
             state[0] = self.rebuild_heap(H, 0, self.n)
 
-    def partitioned(self, state, H, target: int, parts: int, pool) -> bool:
+    def partitioned(self, state, H, target: int, parts: int, pool, report) -> bool:
         """Most of the way to ``target`` on ``parts`` threads (see :func:`collapse`).
 
         The vertices (in curve order) are cut into ``parts`` index ranges; every
@@ -1518,9 +1525,14 @@ class _Kernel:
         the collapses one global heap would take, in another interleaving. They
         stop ``reserve`` faces short of the target, the faces the interface
         band would lose at the target's density, which the serial pass then
-        removes with the band unlocked.
+        removes with the band unlocked. ``report(x)`` gets the fraction of the
+        level's faces removed after each round.
+
+        Returns whether the pass ran; if it did, H holds the global heap of the
+        current best edges (band unlocked) and ``state`` is up to date.
         """
         n, faces_left = self.n, int(state[1])
+        start = faces_left
         if faces_left - target < _PARALLEL_MIN_FACES:
             return False
         bounds = _ranges(n, parts)
@@ -1575,6 +1587,7 @@ class _Kernel:
 
             codes = list(pool.map(one, range(parts)))
             faces_left -= sum(share - int(st[1]) for st in states)
+            report((start - faces_left) / (start - target))
             if _REFS_FULL in codes:
                 self.compact_refs(state, faces_left)
                 regions()

@@ -743,9 +743,6 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
     nbr = np.empty(64, dtype=np.int64)
     tmpq = np.empty(10)
     tmpp = np.empty(3)
-    kbuf = np.empty(1)
-    kbits = kbuf.view(np.int64)
-    size = 0
     for v in range(vlo, vhi):
         hpos[v] = -1
         partner[v] = -1
@@ -771,19 +768,7 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
                 elif k < key2[x]:
                     key2[x] = k
                     partner2[x] = y
-    for v in range(vlo, vhi):
-        p = partner[v]
-        if p < 0:
-            continue
-        k = bestkey[v]
-        kbuf[0] = k
-        H[size + _H0, 0] = kbits[0]
-        H[size + _H0, 1] = v
-        hpos[v] = size
-        size += 1
-    for i in range((size - 2) // _ARITY, -1, -1):
-        _sift_down(H, hpos, i, size)
-    return size
+    return _heap_from_bests(alive, blocked, bestkey, partner, H, hpos, vlo, vhi)
 
 
 # --------------------------------------------------------------------------

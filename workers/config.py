@@ -52,6 +52,7 @@ def load_settings(data_dir: str | os.PathLike | None = None) -> Settings:
     root = Path(data_dir or _env("DATA_DIR", ".salience")).expanduser().resolve()
     database_url = _env("DATABASE_URL") or f"sqlite:///{root / 'jobs.sqlite3'}"
     keys = tuple(k.strip() for k in (_env("API_KEYS", "") or "").split(",") if k.strip())
+    job_threads()  # a bad SALIENCE_THREADS stops the service at start, not each job
     return Settings(
         data_dir=root,
         database_url=database_url,

@@ -248,8 +248,10 @@ def test_report_records_spec_and_stats(embedded):
     report = json.loads(embedded.http.get(
         f"/v1/jobs/{job['id']}/artifacts/report.json").content)
     assert report["stats"]["input_vertices"] == 162
-    # Two worker processes share the cores: each job gets cores ÷ 2 threads.
-    assert report["stats"]["threads"] == max(1, available_cores() // 2)
+    # Two worker processes share the cores: each job gets cores ÷ 2 threads (unless
+    # the environment sets SALIENCE_THREADS).
+    expected = int(os.environ.get("SALIENCE_THREADS") or max(1, available_cores() // 2))
+    assert report["stats"]["threads"] == expected
     assert report["spec"]["color_by"] == "lee2005"
     assert set(report["timings_s"]) >= {"load", "repair", "lee2005"}
 

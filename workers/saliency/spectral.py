@@ -623,14 +623,19 @@ def compute(
       slower than one then), so the service gives each worker process's jobs
       cores ÷ workers threads.
 
-    Measured per decomposition at m = 2,000, single-threaded, load 4.3: syevd
-    float64 5.2 s; reduction 2.2 s (float32 1.3 s) + tridiagonal D&C 1.2 s
-    (float32 0.56 s). Whole method at m = 2,000 on the quiet machine
-    (``benchmarks/spectral.py``, load 0.8–1.5): igea (134K) 9.76 s vs 29.65 s for
-    the float64 syevd path; rocker-arm (10K) 9.56 s vs 30.07 s (the
-    straightforward implementation: 48.97 s); 1M vertices 18.93 s, 1.19 GB peak.
-    That is still above the 3-s target at 100K at m = 2,000 (~0.9 s per float32
-    decomposition); at m = 1,000 igea takes 2.07 s.
+    Measured per decomposition at m = 2,000 (igea's proxy, float32, quiet
+    machine): reduction 0.33 s on one BLAS thread, 0.24 s on two; tridiagonal
+    divide and conquer 0.20 / 0.17 s. Whole method at m = 2,000
+    (``benchmarks/spectral.py``, two BLAS threads, load 0.3–1.7): igea (134K)
+    4.99 s (spectra 4.21 s) vs 10.94 s for the float64 syevd path; rocker-arm
+    (10K) 4.78 s vs 10.48 s (the straightforward implementation: 26.67 s); 1M
+    vertices 12.37 s, 1.18 GB peak. That is still above the 3-s target at 100K
+    at m = 2,000: ten reductions alone take 2.4 s. Computing only the
+    eigenvectors whose exp(R) differs from 1 (the lowest few hundred) was tried:
+    on igea's proxy the lowest 200 / 400 / 800 give r = 0.990 / 0.997 / 0.9998
+    against all, but subsets of tridiagonal eigenvectors (MRRR or bisection and
+    inverse iteration) cost 0.3–0.6 ms per vector, no less than divide and
+    conquer for all of them. At m = 1,000 igea takes 2.10 s.
     """
     p = params
     progress(0.0, "validate")

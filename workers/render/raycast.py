@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from workers.config import job_threads
 from workers.render.views import ORIGIN_DISTANCE, Camera, Frame
 
 #: Rows are cast in chunks of about this many rays, spread over the threads.
@@ -28,7 +29,7 @@ def _executor() -> ThreadPoolExecutor:
     """A process-wide pool, recreated after a fork (threads do not survive one)."""
     global _pool
     if _pool is None or _pool[0] != os.getpid():
-        workers = max(1, min(8, os.cpu_count() or 1))
+        workers = max(1, min(8, job_threads()))
         _pool = (os.getpid(), ThreadPoolExecutor(workers, thread_name_prefix="render"))
     return _pool[1]
 

@@ -115,3 +115,17 @@ def test_distances_stay_exact_on_a_coarse_target_with_large_triangles():
         ]
     )
     assert np.allclose(d, brute, atol=1e-12)
+
+
+def test_distances_are_the_same_on_one_thread_or_several(monkeypatch):
+    # Queries and per-point minima are independent per point: chunks on threads
+    # change nothing, bit for bit.
+    fine = trimesh.creation.icosphere(subdivisions=5)  # 20480 faces
+    coarse = trimesh.creation.icosphere(subdivisions=2)
+    points, _, _ = sample_surface(fine, 30_000, seed=4)
+    out = {}
+    for threads in ("1", "2"):
+        monkeypatch.setenv("SALIENCE_THREADS", threads)
+        out[threads] = SurfaceDistance(coarse)(points)
+    assert np.array_equal(out["1"], out["2"])
+    assert out["1"].max() > 0

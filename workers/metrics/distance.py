@@ -11,11 +11,14 @@ so the distances are exact.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numba as nb
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from workers.config import job_threads
 from workers.geometry import bounding_box_diagonal
 
 
@@ -68,11 +71,11 @@ def _point_triangle_sq(px, py, pz, a, b, c):
     return dx * dx + dy * dy + dz * dz
 
 
-@nb.njit(cache=True)
-def _min_over_candidates(points, cand, tri):
-    n, k = cand.shape
-    best = np.empty(n)
-    for i in range(n):
+@nb.njit(cache=True, nogil=True)
+def _min_over_candidates(points, cand, tri, best, lo, hi):
+    """Distance of points[lo:hi] to their nearest candidate triangle, into best."""
+    k = cand.shape[1]
+    for i in range(lo, hi):
         m = np.inf
         for j in range(k):
             t = cand[i, j]
@@ -83,8 +86,21 @@ def _min_over_candidates(points, cand, tri):
             )
             if d < m:
                 m = d
-        best[i] = m
-    return np.sqrt(best)
+        best[i] = np.sqrt(m)
+
+
+def _nearest_candidates(points, cand, tri) -> np.ndarray:
+    """:func:`_min_over_candidates` over all points, in chunks on the job's threads."""
+    best = np.empty(len(points))
+    threads = job_threads()
+    bounds = np.linspace(0, len(points), threads + 1).astype(np.int64)
+    if threads == 1 or len(points) < 10_000:
+        _min_over_candidates(points, cand, tri, best, 0, len(points))
+        return best
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda t: _min_over_candidates(points, cand, tri, best, bounds[t],
+                                                     bounds[t + 1]), range(threads)))  # fmt: skip
+    return best
 
 
 def _sub_centroids(level: int) -> np.ndarray:
@@ -155,10 +171,10 @@ class SurfaceDistance:
         todo = np.arange(len(points))
         while len(todo):
             kk = min(k, self.n_proxies)
-            cd, cand = self.tree.query(points[todo], k=kk)
+            cd, cand = self.tree.query(points[todo], k=kk, workers=job_threads())
             cd = cd.reshape(len(todo), kk)
             cand = self.owner[cand.reshape(len(todo), kk)]
-            d = _min_over_candidates(points[todo], cand, self.tri)
+            d = _nearest_candidates(points[todo], cand, self.tri)
             # Any triangle not among the candidates is at least this far away.
             certain = (kk == self.n_proxies) | (d <= cd[:, -1] - self.radius)
             out[todo[certain]] = d[certain]

@@ -8,7 +8,7 @@ faces, median of ``--repeats`` runs, on real meshes and on igea subdivided to
 subdivided meshes' saliency is igea's Lee 2005 map carried to each new vertex
 from its nearest original vertex (saliency time is not part of any timing).
 Midpoint subdivision leaves flat four-triangle patches, whose collapses cost
-nothing (70 % of the collapses to 10 % on the 1M mesh have key 0), so igea
+nothing (79 % of the collapses to 10 % on the 1M mesh have key 0), so igea
 Loop-subdivided once (1.07M faces, smooth, no zero-cost collapses) is timed
 too. ``saliency_weighted`` runs on ``SALIENCE_THREADS`` threads (default: all
 cores; fast-simplification uses one); the "sw 1 thread" column is the same

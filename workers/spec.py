@@ -19,8 +19,9 @@ from workers.saliency import methods
 #: Bumped when the pipeline's output for the same spec changes, to invalidate the cache
 #: (2: thumbnails, render SSIM and topology in LOD reports, reordered engine output;
 #: 3: LODs keep attribute seams, local_global's graph-coarsening proxy, spectral in
-#: float32 on the tridiagonal path).
-PIPELINE_VERSION = "3"
+#: float32 on the tridiagonal path; 4: the engine's collapse order (8-ary heap,
+#: partitioned pass on SALIENCE_THREADS), BLAS threads in spectral, stats.threads).
+PIPELINE_VERSION = "4"
 
 
 class SpecError(ValueError):

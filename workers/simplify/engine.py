@@ -1282,7 +1282,7 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
     bestkey[:] = np.inf
     partner[:] = -1
     hpos = np.full(n, -1, dtype=np.int32)
-    refs = _Refs(vstart, vcount, ref_face, ref_corner, used)
+    refs = _Refs(vstart, vcount, ref_face, ref_corner)
     kernel = _Kernel(
         pos, Q, sal, seam, wedge_w, faces_w, face_alive, refs, alive, blocked, boundary,
         parent, bestkey, partner, key2, partner2, hpos, cq, cs, float(flip_cos), has_seams,
@@ -1401,19 +1401,21 @@ def _heap_from_bests(alive, blocked, bestkey, partner, H, hpos, vlo, vhi):
 
 @dataclass
 class _Refs:
-    """Vertex → incident faces (runs in one array that new fans are appended to)."""
+    """Vertex → incident faces (runs in one array that new fans are appended to;
+    where the appends have reached is the run state's ``state[2]``)."""
 
     start: np.ndarray
     count: np.ndarray
     face: np.ndarray
     corner: np.ndarray
-    used: int
 
-    def compact(self, faces, face_alive, n: int, room: int) -> None:
-        """Rebuild from the live faces, with ``room`` entries in all."""
-        self.start, self.count, self.face, self.corner, self.used = _build_refs(
+    def compact(self, faces, face_alive, n: int, room: int) -> int:
+        """Rebuild from the live faces, with ``room`` entries in all; returns the
+        entries used."""
+        self.start, self.count, self.face, self.corner, used = _build_refs(
             faces, face_alive, n, room
         )
+        return used
 
 
 class _Kernel:
@@ -1472,8 +1474,8 @@ class _Kernel:
         )  # fmt: skip
 
     def compact_refs(self, state, live_faces: int) -> None:
-        self.refs.compact(self.faces, self.face_alive, self.n, 2 * 3 * live_faces + 1024)
-        state[2] = self.refs.used
+        state[2] = self.refs.compact(self.faces, self.face_alive, self.n,
+                                     2 * 3 * live_faces + 1024)  # fmt: skip
         state[5] = len(self.refs.face)
 
     def serial(self, state, H, target: int) -> None:

@@ -382,8 +382,12 @@ def _latlong_sphere(nlat=24, nlon=48):
 
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("name", ["saliency_weighted", "blended", "preserve"])
-def test_uv_seams_are_kept_through_the_collapse(name, threads, request):
-    ran = request.getfixturevalue("partitioned") if threads == 2 else [False]
+def test_uv_seams_are_kept_through_the_collapse(name, threads, request, monkeypatch):
+    if threads == 2:
+        ran = request.getfixturevalue("partitioned")
+    else:
+        monkeypatch.setenv("SALIENCE_THREADS", "1")
+        ran = [False]
     textured = _latlong_sphere()
     surface = prepare_surface(textured)
     wedges = surface_wedges(textured, surface)
@@ -392,7 +396,7 @@ def test_uv_seams_are_kept_through_the_collapse(name, threads, request):
     target = len(surface.mesh.faces) // 8
     (lod,) = lod_chain(surface.mesh, sal, [target], get(name), wedges=wedges)
     assert abs(len(lod.faces) - target) <= 0.01 * target
-    assert ran[0] == (threads == 2)
+    assert ran[0] == (threads == 2)  # with two threads the partitioned pass ran
     out, _ = transfer_attributes(textured, surface.to_surface, lod)
     # No face wraps around the seam (u = 0 next to u = 1 in one face).
     assert _seam_span(out).max() < 0.5

@@ -215,24 +215,29 @@ def _build_refs(faces, face_alive, n, cap):
 
 
 @nb.njit(cache=True, inline="always")
-def _face_plane(pos, faces, f):
-    """Unit normal, offset and area of face f (zero normal for a degenerate face)."""
-    i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-    ux = pos[j, 0] - pos[i, 0]
-    uy = pos[j, 1] - pos[i, 1]
-    uz = pos[j, 2] - pos[i, 2]
-    vx = pos[k, 0] - pos[i, 0]
-    vy = pos[k, 1] - pos[i, 1]
-    vz = pos[k, 2] - pos[i, 2]
-    nx = uy * vz - uz * vy
-    ny = uz * vx - ux * vz
-    nz = ux * vy - uy * vx
+def _unit_plane(ax, ay, az, bx, by, bz, ox, oy, oz):
+    """The plane with normal a × b (made unit; zero if a ∥ b) through (ox, oy, oz):
+    normal, offset, and |a × b|."""
+    nx = ay * bz - az * by
+    ny = az * bx - ax * bz
+    nz = ax * by - ay * bx
     ln = np.sqrt(nx * nx + ny * ny + nz * nz)
     if ln > 0.0:
         nx /= ln
         ny /= ln
         nz /= ln
-    d = -(nx * pos[i, 0] + ny * pos[i, 1] + nz * pos[i, 2])
+    return nx, ny, nz, -(nx * ox + ny * oy + nz * oz), ln
+
+
+@nb.njit(cache=True, inline="always")
+def _face_plane(pos, faces, f):
+    """Unit normal, offset and area of face f (zero normal for a degenerate face)."""
+    i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+    nx, ny, nz, d, ln = _unit_plane(
+        pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2],
+        pos[k, 0] - pos[i, 0], pos[k, 1] - pos[i, 1], pos[k, 2] - pos[i, 2],
+        pos[i, 0], pos[i, 1], pos[i, 2],
+    )  # fmt: skip
     return nx, ny, nz, d, 0.5 * ln
 
 
@@ -245,15 +250,7 @@ def _edge_plane(pos, faces, f, v, w):
     ex = pos[w, 0] - pos[v, 0]
     ey = pos[w, 1] - pos[v, 1]
     ez = pos[w, 2] - pos[v, 2]
-    px = ey * nz - ez * ny
-    py = ez * nx - ex * nz
-    pz = ex * ny - ey * nx
-    lp = np.sqrt(px * px + py * py + pz * pz)
-    if lp > 0.0:
-        px /= lp
-        py /= lp
-        pz /= lp
-    d = -(px * pos[v, 0] + py * pos[v, 1] + pz * pos[v, 2])
+    px, py, pz, d, lp = _unit_plane(ex, ey, ez, nx, ny, nz, pos[v, 0], pos[v, 1], pos[v, 2])
     return px, py, pz, d, lp > 0.0, ex * ex + ey * ey + ez * ez
 
 

@@ -7,15 +7,19 @@ simplify (fast-simplification QEM to ``proxy_vertices``), smoothing bank (Eq. 10
 17), spectra (ten eigendecompositions and Eq. 6–9), map (k-d tree, Laplacian
 smoothing on the full mesh), log. Three implementations of the same equations:
 
-- ``new``: the defaults (tridiagonal reduction without forming B; float32 above
-  1,000 proxy vertices; see ``compute``'s Notes);
-- ``f64-full``: the previous fast path (float64, LAPACK syevd forming B), i.e.
-  ``Params(precision="float64", eigensolver="full")``;
+- ``new``: the defaults (float32 decompositions above 1,000 proxy vertices; see
+  ``compute``'s Notes);
+- ``f64``: the same in float64, ``Params(precision="float64")``;
 - ``reference``: ``_reference_compute``, the equations written straightforwardly
   (dense matrices, the full products of Eq. 9, loops, brute-force nearest point);
   run on the 10K mesh only.
 
-Outputs are compared with the f64-full map (max |Δ| and Pearson r). Paper: Table I
+and, as the previous version to time against, ``v4``: pipeline version 4's defaults
+(``eq9_product="matrix"``, ``bank_displacement="full"``, ``min_edge_fraction=0.3``;
+Eq. 9's row sums by the tridiagonal reduction without forming B). It is another
+reading of the paper, so its map is not compared.
+
+Outputs are compared with the f64 map (max |Δ| and Pearson r). Paper: Table I
 (dual core 2.4 GHz, 4 GB; QSlim + "saliency detection").
 
 Inputs (../shared/data, never copied into the repository):
@@ -58,7 +62,11 @@ PAPER = [  # Table I: model, vertices, simplification s, saliency detection s
     ("Dragon", "3.6M", 221.3, 43.2),
     ("Lucy", "14M", 1023.8, 56.1),
 ]
-KINDS = {"new": {}, "f64-full": {"precision": "float64", "eigensolver": "full"}}
+KINDS = {
+    "new": {},
+    "f64": {"precision": "float64"},
+    "v4": {"eq9_product": "matrix", "bank_displacement": "full", "min_edge_fraction": 0.3},
+}
 STAGES = ("simplify", "smoothing bank", "spectra", "map to mesh", "log")
 
 
@@ -116,7 +124,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--proxy", type=int, nargs="+", default=[2000, 1000])
     ap.add_argument("--no-reference", action="store_true")
-    ap.add_argument("--no-previous", action="store_true", help="skip the f64-full path")
+    ap.add_argument("--no-previous", action="store_true", help="skip the f64 and v4 paths")
     ap.add_argument("--only", nargs="*", choices=list(INPUTS), default=list(INPUTS))
     ap.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     ap.add_argument("--prepare", nargs="+", help=argparse.SUPPRESS)
@@ -142,7 +150,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.only:
             for proxy in a.proxy:
-                kinds = ["new"] if a.no_previous else ["new", "f64-full"]
+                kinds = ["new"] if a.no_previous else ["new", "f64", "v4"]
                 if not a.no_reference and name == "rocker-arm" and proxy == a.proxy[0]:
                     kinds.append("reference")
                 maps = {}
@@ -153,9 +161,9 @@ def main() -> None:
                     maps[kind] = np.load(out)
                     row = {"mesh": name, "m": proxy, "kind": kind, "load": load_start, **r}
                     rows.append(row)
-                base = maps.get("f64-full")
+                base = maps.get("f64")
                 for row in rows[-len(kinds):]:
-                    if base is not None and row["kind"] != "f64-full":
+                    if base is not None and row["kind"] not in ("f64", "v4"):
                         own = maps[row["kind"]]
                         row["max_diff"] = float(np.abs(own - base).max())
                         row["r"] = float(np.corrcoef(own, base)[0, 1])
@@ -172,7 +180,7 @@ def main() -> None:
         print(f"{r['mesh']:<10}{r['n']:>10,}{r['m']:>6} {r['kind']:<10}{r['load']:>5.1f}{st}"
               f"{r['total']:>9.2f}{r['rss_peak']:>9.0f}{r['rss_peak'] - r['rss_before']:>6.0f}"
               f"{diff}")
-    print("(reference: stages not reported, all under 'other'; max|Δ|, r against f64-full)")
+    print("(reference: stages not reported, all under 'other'; max|Δ|, r against f64)")
     print("\nPaper, Table I (Core 2 Duo 2.4 GHz, 4 GB): model, vertices, QSlim s, saliency s")
     for model, nv, simp, sal in PAPER:
         print(f"  {model:<8}{nv:>6}{simp:>9.1f}{sal:>8.1f}   total {simp + sal:.1f}")

@@ -3,23 +3,27 @@
 import numpy as np
 import pydantic
 import pytest
+import scipy.spatial
 import trimesh
 from scipy.spatial import cKDTree
 from scipy.stats import rankdata
 
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
+from workers.geometry.curvature import vertex_normals
 from workers.geometry.laplacian import gaussian_smooth_points, normalised_laplacian_dense
 from workers.geometry.proxy import build_proxy
 from workers.mesh.errors import MeshError
 from workers.saliency import get
 from workers.saliency.spectral import (
     Params,
+    _mean_edge,
     _reference_compute,
     compute,
     decomposition_precision,
     dynamic_scale,
     moving_average,
     proxy_saliency,
+    scale_saliency,
     smoothing_bank,
     smoothing_iterations,
     spectral_filter,
@@ -92,10 +96,11 @@ def small_creature_saliency(small_creature):
     ("params", "mesh_kind"),
     [
         (Params(proxy_vertices=250), "proxy"),
-        (Params(proxy_vertices=250, eq9_weights="distance"), "proxy"),
+        (Params(proxy_vertices=250, eq9_product="matrix"), "proxy"),
+        (Params(proxy_vertices=250, bank_displacement="full"), "proxy"),
         (Params(proxy_vertices=1000), "identity"),
     ],
-    ids=["proxy", "proxy-distance-weights", "identity-proxy"],
+    ids=["proxy", "proxy-matrix-product", "proxy-full-displacement", "identity-proxy"],
 )
 def test_optimised_path_equals_the_straightforward_dense_implementation(params, mesh_kind):
     mesh = bumped_sphere(subdivisions=3 if mesh_kind == "proxy" else 2)  # 642 / 162 vertices
@@ -108,22 +113,26 @@ def test_optimised_path_equals_the_straightforward_dense_implementation(params, 
     np.testing.assert_allclose(fast, slow, atol=1e-6, rtol=0)
 
 
-def test_row_sum_of_eq9_is_b_r_bt_applied_to_ones(small_creature):
-    # S·1 = B R Bᵀ (W·1) with W·1 = 1: compare with the full matrix product.
+def test_row_sums_of_eq9_under_both_products_match_the_full_matrices(small_creature):
+    # Eq. 9 with K = B R Bᵀ: 'elementwise' sums K ∘ W per row (W symmetrically
+    # normalised), 'matrix' sums K W (W row-normalised, so K W·1 = K·1).
     proxy = build_proxy(small_creature.vertices, small_creature.faces, 200)
     edges = unique_edges(proxy.faces)
     lap, _ = normalised_laplacian_dense(proxy.vertices, edges, len(proxy.vertices))
     lam, b = np.linalg.eigh(lap)
-    g = spectral_weights(lam, 9)
-    w = -lap.copy()
-    np.fill_diagonal(w, 0.0)
-    d = np.zeros(len(w))
-    w_raw = np.zeros_like(w)
+    k = b @ np.diag(spectral_weights(lam, 9)) @ b.T
+    w_raw = np.zeros_like(lap)
     for i, j in edges:
         w_raw[i, j] = w_raw[j, i] = 1 / np.sum((proxy.vertices[i] - proxy.vertices[j]) ** 2)
     d = w_raw.sum(axis=1)
-    full = (b @ np.diag(g) @ b.T @ (w_raw / d[:, None])).sum(axis=1)
-    np.testing.assert_allclose(spectral_saliency(proxy.vertices, edges), full, atol=1e-10)
+    masked = (k * (w_raw / np.sqrt(np.outer(d, d)))).sum(axis=1)
+    product = (k @ (w_raw / d[:, None])).sum(axis=1)
+    np.testing.assert_allclose(spectral_saliency(proxy.vertices, edges), masked, atol=1e-10)
+    np.testing.assert_allclose(
+        spectral_saliency(proxy.vertices, edges, product="matrix"), product, atol=1e-10
+    )
+    # The mask keeps only the 1-ring: the two readings are different maps.
+    assert pearson(masked, product) < 0.9
 
 
 def test_tridiagonal_path_equals_the_full_eigendecomposition():
@@ -181,16 +190,25 @@ def test_invariant_to_scaling_translation_rotation(small_creature, small_creatur
         assert r >= 0.99, (name, r)
 
 
+def test_summed_scale_saliency_depends_little_on_the_simplified_size():
+    # Sec. 4.2 / Fig. 18: m between 1,000 and 3,000 barely changes the map. S̃ (the
+    # smoothed sum over scales, before Algorithm 1's log) of a 10K shape at m = 1,000
+    # and 2,000.
+    mesh = creature(subdivisions=5)  # 10,242 vertices
+    a = scale_saliency(mesh, Params(proxy_vertices=1000))
+    b = scale_saliency(mesh, Params(proxy_vertices=2000))
+    assert pearson(a, b) >= 0.8
+
+
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "Not reproduced: maps at m = 1,000 and 2,000 of this shape correlate 0.18 "
-        "(0.39 with L = D − W instead); the spectral weights of near-degenerate "
-        "low modes change with the tessellation. Kept so a fix shows up."
+        "Not reproduced after the final log: S̃ at m = 1,000 and 2,000 correlates 0.86, "
+        "its log(S̃/max + 1e-3) 0.48; the log spreads the low, tessellation-dependent "
+        "background over most of the range. Kept so a fix shows up."
     ),
 )
 def test_little_dependence_on_the_simplified_size():
-    # Sec. 4.2 / Fig. 18: m between 1,000 and 3,000 barely changes the map.
     mesh = creature(subdivisions=5)  # 10,242 vertices
     a = compute(mesh, Params(proxy_vertices=1000))
     b = compute(mesh, Params(proxy_vertices=2000))
@@ -210,13 +228,7 @@ def test_mirror_symmetric_shape_gives_mirror_symmetric_saliency():
     np.testing.assert_allclose(s, s[perm], atol=1e-6)
 
 
-@pytest.mark.parametrize(
-    "proxy_vertices",
-    [
-        pytest.param(500, marks=pytest.mark.xfail(strict=True, reason="AUC 0.51 measured")),
-        pytest.param(1000, marks=pytest.mark.xfail(strict=True, reason="AUC 0.86 measured")),
-    ],
-)
+@pytest.mark.parametrize("proxy_vertices", [500, 1000, 2000])
 def test_a_protrusion_on_a_sphere_is_salient(proxy_vertices):
     mesh = bumped_sphere(subdivisions=5)
     s = compute(mesh, Params(proxy_vertices=proxy_vertices))
@@ -243,7 +255,8 @@ def test_gaussian_bank_smooths_at_the_resolution_used_and_more_at_larger_t():
     def roughness(v):
         return float(np.std(np.linalg.norm(v, axis=1)))
 
-    fixed, dynamic, _ = smoothing_bank(proxy.vertices, edges, diag, Params())
+    normals = vertex_normals(proxy.vertices, proxy.faces)
+    fixed, dynamic, _ = smoothing_bank(proxy.vertices, edges, diag, Params(), normals)
     r0 = roughness(proxy.vertices)
     rough_fixed = [roughness(v) for v in fixed]
     assert rough_fixed[0] < 0.9 * r0
@@ -254,9 +267,39 @@ def test_gaussian_bank_smooths_at_the_resolution_used_and_more_at_larger_t():
     # The paper's literal ε (0.2% of the diagonal) reaches a neighbour only across
     # QEM's few slivers at this resolution: its bank leaves ~all vertices where they
     # are — why epsilon_min_edges exists.
-    literal, _, _ = smoothing_bank(proxy.vertices, edges, diag, Params(epsilon_min_edges=0))
+    literal, _, _ = smoothing_bank(
+        proxy.vertices, edges, diag, Params(epsilon_min_edges=0), normals
+    )
     moved_literal = [np.mean(np.any(v != proxy.vertices, axis=1)) for v in literal]
     assert max(moved_literal) < 0.05
+
+
+def test_bank_moves_vertices_along_their_normals_only():
+    # An irregularly sampled plane: the Gaussian mean of a vertex's neighbours lies
+    # in the plane but off the vertex (toward the denser side). 'full' slides the
+    # sampling along the surface; 'normal' keeps the surface, and so every bank mesh
+    # is M̂ itself.
+    rng = np.random.default_rng(1)
+    xy = rng.random((600, 2)) ** 2  # denser towards the origin
+    plane = trimesh.Trimesh(*trimesh.remesh.subdivide(
+        np.column_stack([xy, np.zeros(len(xy))]),
+        scipy.spatial.Delaunay(xy).simplices,
+    ), process=False)
+    v, f = np.asarray(plane.vertices), np.asarray(plane.faces)
+    edges, normals = unique_edges(f), vertex_normals(v, f)
+    full, _, _ = smoothing_bank(v, edges, 1.0, Params(bank_displacement="full"))
+    kept, dyn, _ = smoothing_bank(v, edges, 1.0, Params(), normals)
+    slid = np.linalg.norm(full[0] - v, axis=1)
+    assert np.median(slid) > 0.05 * _mean_edge(v, edges)
+    assert np.abs(full[-1][:, 2]).max() < 1e-12  # both stay in the plane
+    for x in kept + dyn:
+        np.testing.assert_allclose(x, v, atol=1e-12)
+    # On a sphere, smoothing moves a vertex inward along its normal in both modes.
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    bv, be = np.asarray(ball.vertices), unique_edges(ball.faces)
+    inward, _, _ = smoothing_bank(bv, be, 2.0, Params(), vertex_normals(bv, ball.faces))
+    radius = np.linalg.norm(inward[-1], axis=1)
+    assert radius.max() < 1.0 - 1e-4
 
 
 def test_gaussian_smoothing_is_a_normalised_gaussian_average():
@@ -322,15 +365,20 @@ def test_final_smoothing_hides_the_nearest_point_patches_and_scales_with_n_over_
     assert smoothing_iterations(100_000, 2000, Params()) == 15
     assert smoothing_iterations(100_000, 2000, Params(smoothing_per_patch=0)) == 15
     mesh = creature(subdivisions=4)
-    rough = compute(mesh, Params(proxy_vertices=150, smoothing_iterations=0, smoothing_per_patch=0))
-    smooth = compute(mesh, Params(proxy_vertices=150))
+    # On S̃, the smoothing's own input and output (the log comes after it).
+    rough = scale_saliency(
+        mesh, Params(proxy_vertices=150, smoothing_iterations=0, smoothing_per_patch=0)
+    )
+    smooth = scale_saliency(mesh, Params(proxy_vertices=150))
     e = unique_edges(mesh.faces)
 
     def jumps(s):
         return float(np.abs(s[e[:, 0]] - s[e[:, 1]]).mean())
 
-    assert jumps(smooth) < 0.75 * jumps(rough)
-    assert pearson(rough, smooth) > 0.8
+    assert jumps(smooth) < 0.5 * jumps(rough)
+    # Elementwise Eq. 9 varies from one proxy vertex to the next, which the smoothing
+    # is there to remove: measured r = 0.79 here (0.83 at m = 500).
+    assert pearson(rough, smooth) > 0.75
 
 
 # --- contract and odd input ------------------------------------------------------------

@@ -20,8 +20,9 @@ from workers.saliency import methods
 #: (2: thumbnails, render SSIM and topology in LOD reports, reordered engine output;
 #: 3: LODs keep attribute seams, local_global's graph-coarsening proxy, spectral in
 #: float32 on the tridiagonal path; 4: the engine's collapse order (8-ary heap,
-#: partitioned pass on SALIENCE_THREADS), BLAS threads in spectral, stats.threads).
-PIPELINE_VERSION = "4"
+#: partitioned pass on SALIENCE_THREADS), BLAS threads in spectral, stats.threads;
+#: 5: spectral reads Eq. 9 elementwise and smooths its bank along normals).
+PIPELINE_VERSION = "5"
 
 
 class SpecError(ValueError):

@@ -3,16 +3,18 @@
 Algorithm 1 of the paper, on a QEM-simplified proxy M̂ of m vertices:
 
 1. Gaussian-smooth M̂ at t_s ∈ {ε², 2ε², 3ε², 4ε², 5ε²} (Eq. 10–11, radius 2.5√t) and
-   at the dynamic scales k(i)·t_s (Eq. 17, radius 2.5√(k(i)t_s)): ten smoothed meshes.
+   at the dynamic scales k(i)·t_s (Eq. 17, radius 2.5√(k(i)t_s)), each vertex moved
+   along its normal only: ten smoothed meshes.
 2. For each: geometric Laplacian (Eq. 1–4), its spectrum (Eq. 5), log-Laplacian
    spectrum (Eq. 6), 9-tap moving average (Eq. 7), spectral irregularity R (Eq. 8),
-   spectral saliency S = B R Bᵀ W summed per row (Eq. 9).
+   spectral saliency S = B R Bᵀ W summed per row (Eq. 9; W read as an elementwise
+   mask of the 1-ring, see Notes of :func:`compute`).
 3. Scale saliency |S(i, k(i)t) − S(i, t)| (Eq. 18–19), summed over the five scales.
 4. Nearest-point mapping to the full mesh (k-d tree), Laplacian smoothing, log
    (Sec. 3.3, Algorithm 1); then min–max to [0, 1] (the registry's contract).
 
 ``_reference_compute`` is the straightforward dense implementation of the same
-equations (full m × m matrices, the full product of Eq. 9, explicit loops) that the
+equations (full m × m matrices, all of Eq. 9's products, explicit loops) that the
 tests and ``benchmarks/spectral.py`` check the fast path against.
 """
 
@@ -30,6 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from workers.config import job_threads
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
+from workers.geometry.curvature import vertex_normals
 from workers.geometry.laplacian import (
     gaussian_smooth_points,
     mean_ring_distance,
@@ -103,12 +106,23 @@ class Params(BaseModel):
         le=101,
         description="n, the length of the moving average J_n of the log spectrum (Eq. 7: 9).",
     )
-    eq9_weights: str = Field(
-        default="row_normalised",
-        pattern="^(row_normalised|distance)$",
+    eq9_product: str = Field(
+        default="elementwise",
+        pattern="^(elementwise|matrix)$",
         description=(
-            "Which W closes Eq. 9: the row-normalised W of Eq. 3–4 (then S·1 = B R Bᵀ 1) "
-            "or the un-normalised 1/‖p_i − p_j‖² adjacency."
+            "How W enters Eq. 9 before the row sums: 'elementwise' masks B R Bᵀ with the "
+            "normalised weights W (S(i) = Σ_j (B R Bᵀ)_ij W_ij, so distant and unconnected "
+            "vertices count less or not at all, as Sec. 2.2 says W is for); 'matrix' is "
+            "the matrix product, whose row sums are B R Bᵀ (W·1) = B R Bᵀ 1 (see Notes)."
+        ),
+    )
+    bank_displacement: str = Field(
+        default="normal",
+        pattern="^(normal|full)$",
+        description=(
+            "What the Gaussian bank keeps of F(p_i, t) − p_i (Eq. 10–11): 'normal' its "
+            "component along the vertex normal (the surface is smoothed, its sampling is "
+            "not slid along it), 'full' all of it (see Notes)."
         ),
     )
     smoothing_iterations: int = Field(
@@ -132,7 +146,7 @@ class Params(BaseModel):
         ),
     )
     min_edge_fraction: float = Field(
-        default=0.3,
+        default=0.4,
         ge=0.0,
         le=1.0,
         description=(
@@ -154,9 +168,11 @@ class Params(BaseModel):
         default="tridiagonal",
         pattern="^(tridiagonal|full)$",
         description=(
-            "'tridiagonal': reduce L to tridiagonal form, take the tridiagonal's "
-            "eigenvectors and apply the reflectors to two vectors only (B is never "
-            "formed); 'full': LAPACK syevd, B formed. Same result to round-off."
+            "For eq9_product='matrix': 'tridiagonal' reduces L to tridiagonal form, "
+            "takes the tridiagonal's eigenvectors and applies the reflectors to two "
+            "vectors only (B is never formed); 'full': LAPACK syevd, B formed. Same "
+            "result to round-off. The elementwise product needs every entry of B and "
+            "always uses syevd."
         ),
     )
     parallel_spectra: int = Field(
@@ -289,11 +305,42 @@ def spectral_filter(
     return z[:, 0].astype(np.float64)
 
 
+def spectral_diagonal(lap: NDArray, taps: int) -> NDArray[np.float64]:
+    """Row sums of (B R Bᵀ) ∘ W for the symmetric L = I − W = B Λ Bᵀ (Eq. 5–9).
+
+    Parameters
+    ----------
+    lap : (m, m) ndarray of float64 or float32
+        Symmetric I − W with W the symmetrically normalised weights (zero diagonal);
+        overwritten. Its dtype is the arithmetic of the decomposition.
+    taps : int
+        n of the moving average (Eq. 7).
+
+    Returns
+    -------
+    (m,) ndarray of float64
+
+    Notes
+    -----
+    For symmetric W, Σ_j (B R Bᵀ)_ij W_ij = (B R Bᵀ W)_ii, and W = B (I − Λ) Bᵀ, so
+    the row sums are Σ_f exp(R(f)) (1 − λ_f) B_if²: the squared eigenvector entries
+    weighted by the spectrum, no m × m product. Σ_f (1 − λ_f) B_if² = W_ii = 0, so
+    exp(R) − 1 replaces exp(R) (frequencies that are not irregular add exactly
+    nothing, and no large constant cancels in float32). syevd forms B (its
+    back-transformation is needed here: every entry of B enters).
+    """
+    precision = "float32" if lap.dtype == np.float32 else "float64"
+    lam, basis = scipy.linalg.eigh(lap, overwrite_a=True, check_finite=False, driver="evd")
+    g = spectral_weights(lam, taps, _NULL_TOL[precision])  # Eq. 6–8
+    c = (g - 1.0) * (1.0 - lam.astype(np.float64))
+    return np.square(basis) @ c.astype(basis.dtype)
+
+
 def spectral_saliency(
     vertices: NDArray[np.float64],
     edges: NDArray[np.int64],
     taps: int = 9,
-    eq9_weights: str = "row_normalised",
+    product: str = "elementwise",
     min_length: float = 0.0,
     precision: str = "float64",
     solver: str = "tridiagonal",
@@ -307,14 +354,14 @@ def spectral_saliency(
         Unique edges of the mesh.
     taps : int
         n of the moving average (Eq. 7).
-    eq9_weights : {'row_normalised', 'distance'}
-        The W of Eq. 9 (see :class:`Params`).
+    product : {'elementwise', 'matrix'}
+        How W enters Eq. 9 (see :class:`Params` ``eq9_product``).
     min_length : float
         Edge-length clamp.
     precision : {'float64', 'float32'}
         Arithmetic of the decomposition.
     solver : {'tridiagonal', 'full'}
-        See :func:`spectral_filter`.
+        For 'matrix', see :func:`spectral_filter`.
 
     Returns
     -------
@@ -322,16 +369,18 @@ def spectral_saliency(
 
     Notes
     -----
-    B are the orthonormal eigenvectors of the symmetric I − D^{-1/2} W D^{-1/2}, which
-    has the spectrum of the row-normalised geometric Laplacian (Eq. 4). Summing S per
-    row is S·1 = B (R (Bᵀ (W·1))): two matrix–vector products after the
-    eigendecomposition instead of three m × m matrix products.
+    B are the orthonormal eigenvectors of the symmetric L = I − D^{-1/2} W D^{-1/2},
+    which has the spectrum of the row-normalised geometric Laplacian (Eq. 4).
+    'elementwise': Σ_j (B R Bᵀ)_ij W_ij with that symmetric normalised W, computed by
+    :func:`spectral_diagonal`. 'matrix': S·1 = B (R (Bᵀ (W·1))) with W row-normalised
+    (W·1 = 1), two matrix–vector products after the decomposition.
     """
     m = len(vertices)
     dtype = np.float32 if precision == "float32" else np.float64
-    lap, degree = normalised_laplacian_dense(vertices, edges, m, min_length, dtype)  # Eq. 1–4
-    ones = np.ones(m) if eq9_weights == "row_normalised" else degree  # W·1
-    return spectral_filter(lap, ones, taps, solver)  # Eq. 5–9 summed per row
+    lap, _ = normalised_laplacian_dense(vertices, edges, m, min_length, dtype)  # Eq. 1–4
+    if product == "elementwise":
+        return spectral_diagonal(lap, taps)  # Eq. 5–9 summed per row
+    return spectral_filter(lap, np.ones(m), taps, solver)  # Eq. 5–9, W·1 = 1
 
 
 # ---------------------------------------------------------------------------------------
@@ -362,9 +411,23 @@ def scale_unit(vertices, edges, diagonal: float, p: Params) -> float:
 
 
 def smoothing_bank(
-    vertices: NDArray[np.float64], edges: NDArray[np.int64], diagonal: float, p: Params
+    vertices: NDArray[np.float64],
+    edges: NDArray[np.int64],
+    diagonal: float,
+    p: Params,
+    normals: NDArray[np.float64] | None = None,
 ) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]], NDArray[np.float64]]:
     """The banks M̂(t_s) and M̂(k(i)t_s) of Algorithm 1 (Eq. 10–11, 17).
+
+    Parameters
+    ----------
+    vertices, edges : the mesh M̂
+    diagonal : float
+        Bounding-box diagonal (ε is a fraction of it).
+    p : Params
+    normals : (m, 3) ndarray, optional
+        Unit vertex normals of M̂; required when ``p.bank_displacement == 'normal'``
+        (each smoothed position keeps only the normal component of its move).
 
     Returns
     -------
@@ -373,11 +436,21 @@ def smoothing_bank(
     """
     eps = scale_unit(vertices, edges, diagonal, p)
     k = dynamic_scale(vertices, edges)
+    if p.bank_displacement == "normal" and normals is None:
+        raise ValueError("bank_displacement='normal' needs the vertex normals")
+
+    def smooth(sigma):
+        out = gaussian_smooth_points(vertices, sigma, p.radius_factor)  # Eq. 10–11
+        if p.bank_displacement == "full":
+            return out
+        along = np.einsum("ij,ij->i", out - vertices, normals)
+        return vertices + along[:, None] * normals
+
     fixed, dynamic = [], []
     for s in p.scales:
         t = s * eps * eps
-        fixed.append(gaussian_smooth_points(vertices, np.sqrt(t), p.radius_factor))
-        dynamic.append(gaussian_smooth_points(vertices, np.sqrt(k * t), p.radius_factor))
+        fixed.append(smooth(np.sqrt(t)))
+        dynamic.append(smooth(np.sqrt(k * t)))  # radius 2.5√(k(i)t), Sec. 3.2
     return fixed, dynamic, k
 
 
@@ -391,7 +464,8 @@ def proxy_saliency(
     """Σ_s |S(i, k(i)t_s) − S(i, t_s)| on the (simplified) mesh (Eq. 18–19)."""
     edges = unique_edges(faces)
     progress(0.0, "smoothing bank")
-    fixed, dynamic, _ = smoothing_bank(vertices, edges, diagonal, p)
+    normals = vertex_normals(vertices, faces) if p.bank_displacement == "normal" else None
+    fixed, dynamic, _ = smoothing_bank(vertices, edges, diagonal, p, normals)
     min_length = max(_MIN_EDGE * diagonal, p.min_edge_fraction * _mean_edge(vertices, edges))
     precision = decomposition_precision(len(vertices), p)
     # A smoothing that changed nothing shares its spectrum.
@@ -399,7 +473,7 @@ def proxy_saliency(
 
     def one(positions):
         return spectral_saliency(
-            positions, edges, p.average_taps, p.eq9_weights, min_length, precision,
+            positions, edges, p.average_taps, p.eq9_product, min_length, precision,
             p.eigensolver,
         )
 
@@ -514,17 +588,33 @@ def compute(
       symmetric I − D^{-1/2} W D^{-1/2}, similar to I − D^{-1} W: the same spectrum
       Λ (Eq. 5, taken as |λ|, so the sign convention of L = W − D does not matter),
       and B its orthonormal eigenvectors.
-    - **W in Eq. 9.** W denotes the row-normalised matrix after Eq. 3, so W·1 = 1
-      and S·1 = B R Bᵀ 1 (``eq9_weights='row_normalised'``); the un-normalised
-      1/‖p_i − p_j‖² weights are available as ``eq9_weights='distance'``.
+    - **W in Eq. 9 (a reading).** "S = B R Bᵀ W … summed along each row", with W
+      there "to diminish the impact of more distant and unconnected vertices". Read
+      as a matrix product, the row sums are B R Bᵀ (W·1), and with W row-normalised
+      (Eq. 3) W·1 = 1: W would do nothing at all, let alone weigh down unconnected
+      vertices. We read the product as an elementwise mask (``eq9_product=
+      'elementwise'``): S(i) = Σ_j (B R Bᵀ)_ij W_ij, which is zero for every vertex
+      j not joined to i and smaller for distant ones, as the text says. W is the
+      normalised W of L = I − W (the symmetric normalisation above, so that B, L
+      and W share one eigenbasis); then S(i) = Σ_f exp(R(f)) (1 − λ_f) B_if² (see
+      :func:`spectral_diagonal`). The matrix reading stays as
+      ``eq9_product='matrix'``. Measured (both with the normal-only bank below):
+      Pearson of the m = 1,000 and 2,000 maps of S̃ (before the final log) on a
+      10K built creature 0.86 vs 0.45; on bunny / horse / SHREC armadillo 281 /
+      teddy 161 / bust 301 / four-leg 381 / hand 181 0.82 / 0.84 / 0.81 / 0.75 /
+      0.79 / 0.96 / 0.83 vs 0.93 / 0.70 / 0.64 / 0.75 / 0.93 / 0.78 / 0.72;
+      human-fixation AUC (``benchmarks/fidelity.py``, 17 meshes) 0.560 vs 0.518.
     - **Short edges (deviation).** QEM leaves a few slivers (edges down to 0.1 of
       the mean edge); with weights 1/‖p_i − p_j‖² such a pair is nearly decoupled
-      from the rest, its near-null mode (λ ~ 1e-5) gets by far the largest exp(R),
-      and the map becomes a map of slivers (one 10K bumped sphere, as simplified
-      in its input pose: bump AUC 0.62 at m = 2,000 vs 0.99 at m = 1,000). Edge
-      lengths in Eq. 3 are therefore clamped to ≥ 0.3 mean edges
-      (``min_edge_fraction``; then 0.99 at both in that pose); 0 restores the
-      literal weights.
+      from the rest. Read as a matrix product, its near-null mode (λ ~ 1e-5) got
+      by far the largest exp(R) (bump AUC 0.62 at m = 2,000 on one 10K bumped
+      sphere); read elementwise, the pair's own high mode (λ near the top,
+      eigenvector on the two vertices) makes the sliver the map's maximum: a
+      0.24-mean-edge edge of the bumped sphere's 2,000-vertex proxy carried 0.6e-3
+      against a median 1e-5 with the clamp at 0.3. Edge lengths in Eq. 3 are
+      therefore clamped to ≥ 0.4 mean edges (``min_edge_fraction``; the maximum is
+      then on the bump at m = 500, 1,000 and 2,000; human-fixation AUC 0.560 at
+      both 0.3 and 0.4); 0 restores the literal weights.
     - **Pose.** fast-simplification's thresholds are absolute and its tie-breaking
       depends on round-off, so the mesh is simplified in a canonical pose (centred,
       principal axes with third-moment signs, unit box diagonal); every later stage
@@ -543,11 +633,23 @@ def compute(
       windows differ), which would make S depend on the solver. Eigenvalues closer
       than 1e-9 share the mean of their exp(R); then S is basis-independent (and
       mirror-symmetric on a mirror-symmetric mesh).
-    - **Gaussian bank (Eq. 10–11).** Smoothing moves vertex positions: F(p_i, t) is
-      the Gaussian-weighted mean (σ = √t) of the positions within 2.5√t of p_i (p_i
-      included); M̂(k(i)t) uses σ_i = √(k(i)t) and radius 2.5√(k(i)t) at vertex i
-      (Sec. 3.2). Both banks smooth M̂ itself, not each other; the connectivity is
-      M̂'s, so S(i, ·) of Eq. 19 compares the same vertex across the two meshes.
+    - **Gaussian bank (Eq. 10–11).** F(p_i, t) is the Gaussian-weighted mean (σ =
+      √t) of the positions within 2.5√t of p_i (p_i included); M̂(k(i)t) uses σ_i =
+      √(k(i)t) and radius 2.5√(k(i)t) at vertex i (Sec. 3.2). Both banks smooth M̂
+      itself, not each other; the connectivity is M̂'s, so S(i, ·) of Eq. 19
+      compares the same vertex across the two meshes.
+    - **Bank displacement (deviation).** Eq. 10 convolves the surface; on a
+      continuous surface that moves it along its normal (by ~ t times the mean
+      curvature). On QEM's irregular sampling the mean of a vertex's neighbours
+      also lies to the side, toward the denser part: the smoothed mesh is the same
+      surface with its vertices slid along it, and S changes with that sliding (a
+      change of sampling, not of shape; it is what Sec. 3.2 calls the instability
+      of inconsistent sampling). Each smoothed vertex keeps only the normal
+      component of its move (area-weighted vertex normals of M̂;
+      ``bank_displacement='normal'``; 'full' is the literal mean). Measured: the
+      bump on a 10K sphere at m = 500 / 1,000 / 2,000 has AUC 0.98 / 0.95 / 0.97
+      (normal) against 0.62 / 0.80 / 0.92 (full), elementwise Eq. 9 both;
+      human-fixation AUC 0.560 against 0.531.
     - **ε at the resolution used.** With ε = 0.2% of the diagonal the largest
       radius 2.5√(5)ε is 1.1% of the diagonal, below the mean edge of a
       2,000-vertex proxy (≈ 2–4% of the diagonal): the t-bank would leave M̂
@@ -572,72 +674,71 @@ def compute(
       the dynamic range at three decades before min–max to [0, 1].
     - Unreferenced vertices are dropped before the method runs and get 0.
 
-    Known weakness (measured, see tests marked xfail): the map is sensitive to the
-    proxy's tessellation. Maps of one 10K shape at m = 1,000 and 2,000 correlate
-    only ≈ 0.2 (the paper's Fig. 18 shows little change), and a broad bump on a
-    sphere is found at some m and proxies (AUC 0.99) but not others (0.51–0.86):
-    the weights exp(R) of near-degenerate low modes, and so the mix of their
-    eigenvectors in S, change with the tessellation. The alternative reading
-    L = D − W (symmetric, as the paper says) with Eq. 9's W·1 = degrees was no
-    better (0.39; bump AUC 0.64–0.85). Also tried (Pearson of the m = 1,000 and
-    2,000 maps: creature / armadillo / bunny; bump AUC at m = 500 / 1,000 / 2,000;
-    the defaults give 0.18 / 0.34 / 0.82; 0.51 / 0.85 / 0.39): an m-independent
-    floor on ε (0.4 mean edges of a uniform 1,000-vertex tessellation of the same
-    area) 0.44 / 0.39 / 0.91; 0.32 / 0.83 / 0.29; the same with the Eq. 3 length
-    clamp m-independent too 0.27 / 0.37 / 0.90; 0.74 / 0.70 / 0.32; replicate
-    padding of the moving average (Hou and Zhang's imfilter) 0.02 / 0.32 / 0.86;
-    0.23 / 0.84 / 0.66; that floor plus area-weighted Gaussian smoothing (Eq. 10
-    as a surface integral) 0.28 / 0.54 / 0.93; 0.17 / 0.99 / 0.64; un-normalised
-    W in Eq. 9 (``eq9_weights='distance'``) 0.40 / 0.41 / —; 0.67 / 0.86 / 0.87;
-    with the area floor 0.42 / 0.56 / —; 0.64 / 0.87 / 0.89; with the area floor
-    and area weights 0.46 / 0.66 / —; 0.70 / 0.95 / 0.91. None reaches 0.8; the
-    maps without the final log correlate no better (0.23 / 0.38), so the log is
-    not the amplifier.
+    Known weakness (measured; the test marked xfail): after the final log the map
+    still depends on the proxy. S̃ of a 10K built creature at m = 1,000 and 2,000
+    correlates 0.86 (the test on S̃ passes), its log(S̃/max S̃ + 10⁻³) only 0.48
+    (0.67 with a floor of 0.1): the low background of S̃, which follows the
+    tessellation, is what the log spreads over most of the output range; the
+    salient regions themselves (snout, tail) are the same at m = 700–3,000. The
+    pipeline-4 reading (matrix Eq. 9, full displacement) gave 0.18 after the log
+    and 0.45 before it, and ten variants of it (m-independent floors on ε,
+    replicate padding of the moving average, area-weighted smoothing, the
+    un-normalised W) at most 0.46 after the log.
 
     Speed (same equations as :func:`_reference_compute`; in float64 equal to it to
-    1e-6 in the tests): Eq. 9 summed per row as B (R (Bᵀ (W·1))) — two O(m²)
-    products instead of three O(m³) ones; sparse/k-d tree neighbourhoods; bank
-    meshes that a smoothing left unchanged share one decomposition; one mapping of
-    the summed map instead of five. What remains is ten dense symmetric
-    eigenproblems (O(m³)), made cheaper three ways:
+    1e-6 in the tests): Eq. 9 summed per row as Σ_f exp(R(f)) (1 − λ_f) B_if²
+    (elementwise; one O(m²) product) or B (R (Bᵀ 1)) (matrix) instead of three
+    O(m³) matrix products; sparse/k-d tree neighbourhoods; bank meshes that a
+    smoothing left unchanged share one decomposition; one mapping of the summed map
+    instead of five. What remains is ten dense symmetric eigenproblems (O(m³)):
 
-    - **B is never formed** (``eigensolver='tridiagonal'``, see
-      :func:`spectral_filter`): Householder reduction, divide and conquer on the
-      tridiagonal, reflectors applied to two vectors; syevd's back-transformation
-      (most of its flops) is skipped. Same S as syevd to ~1e-12 (float64).
     - **float32** (``precision``; 'auto' = float32 for proxies of more than 1,000
       vertices): half the memory traffic of the (memory-bound) reduction. |λ|
       errors ≤ 2e-6 at m = 2,000 (the first non-null |λ| is ~1e-3), so the null
       and degenerate-cluster tolerance is 2e-5 instead of 1e-9 (a float32 null
       eigenvalue is ~1e-7 and, with the float64 tolerance, would enter the log with
-      a huge exp(R)). Maps in float32 vs float64: Pearson 0.99998 (max |Δ| 0.01) on
-      a 10K creature at m = 2,000, 0.99996 on rocker-arm, 0.9998 on igea. Below
-      1,000 vertices the cost is small and float64 keeps the 1e-6 equality with
-      the straightforward implementation.
+      a huge exp(R)). Maps in float32 vs float64 (elementwise): Pearson 0.99979 on
+      rocker-arm, 0.99932 on igea, 0.99948 on 1M vertices (max |Δ| 0.03–0.08).
+      Below 1,000 vertices the cost is small and float64 keeps the 1e-6 equality
+      with the straightforward implementation.
+    - **B never formed for the matrix reading** (``eigensolver='tridiagonal'``, see
+      :func:`spectral_filter`): Householder reduction, divide and conquer on the
+      tridiagonal, reflectors applied to two vectors. The elementwise reading needs
+      all of B (syevd's back-transformation, 2m³ flops): at m = 2,000 it costs
+      ~0.5 s per decomposition against ~0.35 s.
     - **BLAS threads.** One decomposition at a time, with the job's
       ``SALIENCE_THREADS`` as BLAS threads. On the quiet 2-core machine two
-      threads take igea (m = 2,000) from 6.3–6.8 s to 5.2–5.7 s; two concurrent
-      single-threaded decompositions (``parallel_spectra=2``) were no faster
-      (6.4–6.8 s): the reduction is bound by memory bandwidth. Under load OpenBLAS
-      threads spin while the other core is busy (two threads measured 1.1–3.5×
-      slower than one then), so the service gives each worker process's jobs
-      cores ÷ workers threads.
+      threads took igea (m = 2,000, matrix reading) from 6.3–6.8 s to 5.2–5.7 s;
+      two concurrent single-threaded decompositions (``parallel_spectra=2``) were
+      no faster (6.4–6.8 s): the reduction is bound by memory bandwidth. Under load
+      OpenBLAS threads spin while the other core is busy (two threads measured
+      1.1–3.5× slower than one then), so the service gives each worker process's
+      jobs cores ÷ workers threads.
 
-    Measured per decomposition at m = 2,000 (igea's proxy, float32, quiet
-    machine): reduction 0.33 s on one BLAS thread, 0.24 s on two; tridiagonal
-    divide and conquer 0.20 / 0.17 s. Whole method at m = 2,000
-    (``benchmarks/spectral.py``, two BLAS threads, load 0.3–1.7): igea (134K)
-    4.99 s (spectra 4.21 s) vs 10.94 s for the float64 syevd path; rocker-arm
-    (10K) 4.78 s vs 10.48 s (the straightforward implementation: 26.67 s); 1M
-    vertices 12.37 s, 1.18 GB peak. That is still above the 3-s target at 100K
-    at m = 2,000: ten reductions alone take 2.4 s. Computing only the
-    eigenvectors whose exp(R) differs from 1 (the lowest few hundred) was tried:
-    on igea's proxy the lowest 200 / 400 / 800 give r = 0.990 / 0.997 / 0.9998
-    against all, but subsets of tridiagonal eigenvectors (MRRR or bisection and
-    inverse iteration) cost 0.3–0.6 ms per vector, no less than divide and
-    conquer for all of them. At m = 1,000 igea takes 2.10 s.
+    Whole method (``benchmarks/spectral.py``, two BLAS threads, load 1.2–2.2),
+    elementwise / float64 / pipeline 4's matrix reading, at m = 2,000: rocker-arm
+    (10K) 5.04 / 8.08 / 3.75 s (the straightforward implementation: 18.28 s);
+    igea (134K) 5.53 / 9.09 / 4.21 s (spectra 4.89 s); 1M vertices 16.16 / 15.93
+    / 12.00 s, 1.19 GB peak. At m = 1,000: igea 1.77 s, 1M 12.86 s. Above the 3-s
+    target at 100K at m = 2,000: ten reductions alone take ~2 s. Computing only
+    the eigenvectors whose exp(R) differs from 1 does not pay: the error of
+    dropping eigenpairs is bounded by their largest |(exp R − 1)(1 − λ)| (the
+    B_if² of a vertex sum to 1), and on horse's proxy keeping those above 10⁻⁴ of
+    the largest keeps 774 of 2,000 with an error of 1e-4 against S values of
+    1e-3–1e-2; subsets of tridiagonal eigenvectors (MRRR, bisection and inverse
+    iteration) also cost 0.3–0.6 ms per vector, no less than divide and conquer
+    for all of them.
     """
     p = params
+    surface, summed = _smoothed_scale_saliency(mesh, p, progress)
+    progress(0.97, "log")
+    out = surface.scatter(final_log(summed, p.log_floor))
+    progress(1.0, "done")
+    return out
+
+
+def _smoothed_scale_saliency(mesh: trimesh.Trimesh, p: Params, progress: Progress):
+    """S̃ of Algorithm 1 before its log: summed over scales, mapped to M, smoothed."""
     progress(0.0, "validate")
     surface = referenced_surface(mesh, "spectral")
     v, f = surface.vertices, surface.faces
@@ -646,9 +747,18 @@ def compute(
     summed = proxy_saliency(proxy.vertices, proxy.faces, 1.0, p, scaled(progress, 0.1, 0.85))
     progress(0.85, "map to mesh")
     full = map_to_full(proxy, summed, f, smoothing_iterations(len(v), len(proxy.vertices), p))
-    progress(0.97, "log")
-    progress(1.0, "done")
-    return surface.scatter(final_log(full, p.log_floor))
+    return surface, full
+
+
+def scale_saliency(
+    mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
+) -> NDArray[np.float64]:
+    """S̃(v) of Algorithm 1 (summed scale saliency, mapped and smoothed), before the log.
+
+    Same input contract as :func:`compute`; 0 at vertices no face references.
+    """
+    surface, summed = _smoothed_scale_saliency(mesh, params, progress)
+    return surface.scatter(summed)
 
 
 # ---------------------------------------------------------------------------------------
@@ -686,8 +796,12 @@ def _reference_spectral_saliency(vertices, faces, p: Params, min_length: float):
         if f == m or lam[f] - lam[f - 1] > tol:
             g[start:f] = g[start:f].mean()
             start = f
-    W9 = W if p.eq9_weights == "row_normalised" else W_raw
-    S = B @ np.diag(g) @ B.T @ W9  # Eq. 9
+    K = B @ np.diag(g) @ B.T
+    if p.eq9_product == "elementwise":
+        N = W_raw / np.sqrt(np.outer(d, d))  # the symmetrically normalised W
+        S = K * N  # Eq. 9, W as an elementwise mask
+    else:
+        S = K @ W  # Eq. 9, matrix product
     return S.sum(axis=1)
 
 
@@ -718,11 +832,27 @@ def _reference_proxy_saliency(vertices, faces, diagonal, p: Params):
     )  # Eq. 17
     eps = max(p.epsilon_fraction * diagonal, p.epsilon_min_edges * c)
     min_length = max(_MIN_EDGE * diagonal, p.min_edge_fraction * c)
+    normals = np.zeros((m, 3))
+    for tri in faces:  # area-weighted: the cross product is twice the area times the normal
+        a, b, c = vertices[tri]
+        normals[tri] += np.cross(b - a, c - a)
+    for i in range(m):
+        length = np.linalg.norm(normals[i])
+        normals[i] = normals[i] / length if length > 0 else 0.0
+
+    def keep_normal(smoothed):
+        if p.bank_displacement == "full":
+            return smoothed
+        out = smoothed.copy()
+        for i in range(m):
+            out[i] = vertices[i] + np.dot(smoothed[i] - vertices[i], normals[i]) * normals[i]
+        return out
+
     total = np.zeros(m)
     for s in p.scales:
         t = s * eps * eps
-        fixed = _reference_smooth(vertices, np.full(m, np.sqrt(t)), p.radius_factor)
-        dyn = _reference_smooth(vertices, np.sqrt(k * t), p.radius_factor)
+        fixed = keep_normal(_reference_smooth(vertices, np.full(m, np.sqrt(t)), p.radius_factor))
+        dyn = keep_normal(_reference_smooth(vertices, np.sqrt(k * t), p.radius_factor))
         s_t = _reference_spectral_saliency(fixed, faces, p, min_length)
         s_kt = _reference_spectral_saliency(dyn, faces, p, min_length)
         total += np.abs(s_kt - s_t)  # Eq. 19

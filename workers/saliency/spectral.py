@@ -251,6 +251,11 @@ def spectral_weights(
     return g
 
 
+def _null_tolerance(lap: NDArray) -> float:
+    """The null-mode / degenerate-cluster tolerance for a decomposition in lap's dtype."""
+    return _NULL_TOL["float32" if lap.dtype == np.float32 else "float64"]
+
+
 def spectral_filter(
     lap: NDArray, rhs: NDArray[np.float64], taps: int, solver: str = "tridiagonal"
 ) -> NDArray[np.float64]:
@@ -280,8 +285,7 @@ def spectral_filter(
     m = 2,000 under load 4.3) and applies Q's reflectors to two vectors (ormqr)
     instead of forming B. Same spectrum and same S to round-off.
     """
-    precision = "float32" if lap.dtype == np.float32 else "float64"
-    tol = _NULL_TOL[precision]
+    tol = _null_tolerance(lap)
     m = len(lap)
     if solver == "full" or m < 3:
         lam, basis = scipy.linalg.eigh(lap, overwrite_a=True, check_finite=False, driver="evd")
@@ -329,9 +333,9 @@ def spectral_diagonal(lap: NDArray, taps: int) -> NDArray[np.float64]:
     nothing, and no large constant cancels in float32). syevd forms B (its
     back-transformation is needed here: every entry of B enters).
     """
-    precision = "float32" if lap.dtype == np.float32 else "float64"
+    tol = _null_tolerance(lap)
     lam, basis = scipy.linalg.eigh(lap, overwrite_a=True, check_finite=False, driver="evd")
-    g = spectral_weights(lam, taps, _NULL_TOL[precision])  # Eq. 6–8
+    g = spectral_weights(lam, taps, tol)  # Eq. 6–8
     c = (g - 1.0) * (1.0 - lam.astype(np.float64))
     return np.square(basis) @ c.astype(basis.dtype)
 
@@ -405,9 +409,7 @@ def _mean_edge(vertices, edges) -> float:
 
 def scale_unit(vertices, edges, diagonal: float, p: Params) -> float:
     """ε: ``epsilon_fraction`` of the diagonal, at least ``epsilon_min_edges`` mean edges."""
-    e = np.asarray(edges, dtype=np.int64)
-    mean_edge = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).mean())
-    return max(p.epsilon_fraction * diagonal, p.epsilon_min_edges * mean_edge)
+    return max(p.epsilon_fraction * diagonal, p.epsilon_min_edges * _mean_edge(vertices, edges))
 
 
 def smoothing_bank(

@@ -203,7 +203,7 @@ def test_summed_scale_saliency_depends_little_on_the_simplified_size():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "Not reproduced after the final log: S̃ at m = 1,000 and 2,000 correlates 0.86, "
+        "Not reproduced after the final log: S̃ at m = 1,000 and 2,000 correlates 0.90, "
         "its log(S̃/max + 1e-3) 0.48; the log spreads the low, tessellation-dependent "
         "background over most of the range. Kept so a fix shows up."
     ),

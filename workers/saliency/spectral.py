@@ -600,12 +600,16 @@ def compute(
       normalised W of L = I − W (the symmetric normalisation above, so that B, L
       and W share one eigenbasis); then S(i) = Σ_f exp(R(f)) (1 − λ_f) B_if² (see
       :func:`spectral_diagonal`). The matrix reading stays as
-      ``eq9_product='matrix'``. Measured (both with the normal-only bank below):
-      Pearson of the m = 1,000 and 2,000 maps of S̃ (before the final log) on a
-      10K built creature 0.86 vs 0.45; on bunny / horse / SHREC armadillo 281 /
-      teddy 161 / bust 301 / four-leg 381 / hand 181 0.82 / 0.84 / 0.81 / 0.75 /
-      0.79 / 0.96 / 0.83 vs 0.93 / 0.70 / 0.64 / 0.75 / 0.93 / 0.78 / 0.72;
-      human-fixation AUC (``benchmarks/fidelity.py``, 17 meshes) 0.560 vs 0.518.
+      ``eq9_product='matrix'``. Measured with the defaults, Pearson of the maps at
+      m = 1,000 and 2,000 (10K built creature; bunny, horse, SHREC armadillo 281,
+      teddy 161, bust 301, four-leg 381, hand 181): output 0.48; 0.69 / 0.75 /
+      0.80 / 0.76 / 0.76 / 0.87 / 0.72, and S̃ before the final log 0.90; 0.73 /
+      0.78 / 0.81 / 0.73 / 0.78 / 0.91 / 0.84. Pipeline 4 (matrix product, full
+      displacement below, edge clamp 0.3), output: 0.18; 0.86 / 0.51 / 0.35 /
+      0.83 / 0.90 / 0.30 / 0.70 (better on three of the seven, worse on four;
+      mean 0.64 against 0.76 now). Human-fixation AUC (``benchmarks/fidelity.py``,
+      17 meshes): 0.560 against 0.530; matrix product with the normal-only bank
+      0.518, elementwise with the full bank 0.531.
     - **Short edges (deviation).** QEM leaves a few slivers (edges down to 0.1 of
       the mean edge); with weights 1/‖p_i − p_j‖² such a pair is nearly decoupled
       from the rest. Read as a matrix product, its near-null mode (λ ~ 1e-5) got
@@ -678,8 +682,8 @@ def compute(
 
     Known weakness (measured; the test marked xfail): after the final log the map
     still depends on the proxy. S̃ of a 10K built creature at m = 1,000 and 2,000
-    correlates 0.86 (the test on S̃ passes), its log(S̃/max S̃ + 10⁻³) only 0.48
-    (0.67 with a floor of 0.1): the low background of S̃, which follows the
+    correlates 0.90 (the test on S̃ passes), its log(S̃/max S̃ + 10⁻³) only 0.48
+    (0.72 with a floor of 0.1): the low background of S̃, which follows the
     tessellation, is what the log spreads over most of the output range; the
     salient regions themselves (snout, tail) are the same at m = 700–3,000. The
     pipeline-4 reading (matrix Eq. 9, full displacement) gave 0.18 after the log
@@ -717,12 +721,15 @@ def compute(
       1.1–3.5× slower than one then), so the service gives each worker process's
       jobs cores ÷ workers threads.
 
-    Whole method (``benchmarks/spectral.py``, two BLAS threads, load 1.2–2.2),
+    Whole method (``benchmarks/spectral.py``, two BLAS threads, load 1.0–2.2),
     elementwise / float64 / pipeline 4's matrix reading, at m = 2,000: rocker-arm
     (10K) 5.04 / 8.08 / 3.75 s (the straightforward implementation: 18.28 s);
-    igea (134K) 5.53 / 9.09 / 4.21 s (spectra 4.89 s); 1M vertices 16.16 / 15.93
-    / 12.00 s, 1.19 GB peak. At m = 1,000: igea 1.77 s, 1M 12.86 s. Above the 3-s
-    target at 100K at m = 2,000: ten reductions alone take ~2 s. Computing only
+    igea (134K) 5.72 / 9.48 / 4.27 s (spectra 5.01 s); 1M vertices 13.51 / 17.61
+    / 12.75 s, 1.19 GB peak (an earlier run: igea 5.53 s, 1M 16.16 s with its
+    spectra at 7.4 s, not reproduced). At m = 1,000: igea 1.84 s, 1M 13.94 s.
+    Above the 3-s target at 100K at m = 2,000: ten decompositions take ~0.5 s
+    each (reduction ~0.2 s, divide and conquer ~0.15 s, back-transformation
+    ~0.15 s), near what two cores give for these flops. Computing only
     the eigenvectors whose exp(R) differs from 1 does not pay: the error of
     dropping eigenpairs is bounded by their largest |(exp R − 1)(1 − λ)| (the
     B_if² of a vertex sum to 1), and on horse's proxy keeping those above 10⁻⁴ of

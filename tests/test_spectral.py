@@ -3,9 +3,8 @@
 import numpy as np
 import pydantic
 import pytest
-import scipy.spatial
 import trimesh
-from scipy.spatial import cKDTree
+from scipy.spatial import Delaunay, cKDTree
 from scipy.stats import rankdata
 
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
@@ -281,17 +280,14 @@ def test_bank_moves_vertices_along_their_normals_only():
     # is M̂ itself.
     rng = np.random.default_rng(1)
     xy = rng.random((600, 2)) ** 2  # denser towards the origin
-    plane = trimesh.Trimesh(*trimesh.remesh.subdivide(
-        np.column_stack([xy, np.zeros(len(xy))]),
-        scipy.spatial.Delaunay(xy).simplices,
-    ), process=False)
-    v, f = np.asarray(plane.vertices), np.asarray(plane.faces)
+    v = np.column_stack([xy, np.zeros(len(xy))])
+    f = Delaunay(xy).simplices
     edges, normals = unique_edges(f), vertex_normals(v, f)
     full, _, _ = smoothing_bank(v, edges, 1.0, Params(bank_displacement="full"))
     kept, dyn, _ = smoothing_bank(v, edges, 1.0, Params(), normals)
     slid = np.linalg.norm(full[0] - v, axis=1)
     assert np.median(slid) > 0.05 * _mean_edge(v, edges)
-    assert np.abs(full[-1][:, 2]).max() < 1e-12  # both stay in the plane
+    assert np.abs(full[-1][:, 2]).max() < 1e-12  # slid, but within the plane
     for x in kept + dyn:
         np.testing.assert_allclose(x, v, atol=1e-12)
     # On a sphere, smoothing moves a vertex inward along its normal in both modes.

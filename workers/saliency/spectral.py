@@ -606,7 +606,7 @@ def compute(
       0.80 / 0.76 / 0.76 / 0.87 / 0.72, and S̃ before the final log 0.90; 0.73 /
       0.78 / 0.81 / 0.73 / 0.78 / 0.91 / 0.84. Pipeline 4 (matrix product, full
       displacement below, edge clamp 0.3), output: 0.18; 0.86 / 0.51 / 0.35 /
-      0.83 / 0.90 / 0.30 / 0.70 (better on three of the seven, worse on four;
+      0.83 / 0.90 / 0.30 / 0.70 (now better on four of the seven, worse on three;
       mean 0.64 against 0.76 now). Human-fixation AUC (``benchmarks/fidelity.py``,
       17 meshes): 0.560 against 0.530; matrix product with the normal-only bank
       0.518, elementwise with the full bank 0.531.
@@ -687,7 +687,7 @@ def compute(
     tessellation, is what the log spreads over most of the output range; the
     salient regions themselves (snout, tail) are the same at m = 700–3,000. The
     pipeline-4 reading (matrix Eq. 9, full displacement) gave 0.18 after the log
-    and 0.45 before it, and ten variants of it (m-independent floors on ε,
+    and 0.23 before it, and ten variants of it (m-independent floors on ε,
     replicate padding of the moving average, area-weighted smoothing, the
     un-normalised W) at most 0.46 after the log.
 

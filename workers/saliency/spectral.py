@@ -654,8 +654,9 @@ def compute(
       component of its move (area-weighted vertex normals of M̂;
       ``bank_displacement='normal'``; 'full' is the literal mean). Measured: the
       bump on a 10K sphere at m = 500 / 1,000 / 2,000 has AUC 0.98 / 0.95 / 0.97
-      (normal) against 0.62 / 0.80 / 0.92 (full), elementwise Eq. 9 both;
-      human-fixation AUC 0.560 against 0.531.
+      (normal) against 0.62 / 0.80 / 0.92 (full), elementwise Eq. 9 both, with the
+      edge clamp below at 0.3 (at its default 0.4 the normal bank gives 0.99 /
+      0.97 / 0.99); human-fixation AUC 0.560 against 0.531.
     - **ε at the resolution used.** With ε = 0.2% of the diagonal the largest
       radius 2.5√(5)ε is 1.1% of the diagonal, below the mean edge of a
       2,000-vertex proxy (≈ 2–4% of the diagonal): the t-bank would leave M̂

@@ -12,8 +12,9 @@ nothing (79 % of the collapses to 10 % on the 1M mesh have key 0), so igea
 Loop-subdivided once (1.07M faces, smooth, no zero-cost collapses) is timed
 too. ``saliency_weighted`` runs on ``SALIENCE_THREADS`` threads (default: all
 cores; fast-simplification uses one); the "sw 1 thread" column is the same
-run on one. Also 4-level LOD chains (50/20/10/5 % and 10/5/2/1 %) against their
-finest level alone.
+run on one, and "sw, greedy order" the same run without the engine's sweep
+phase (every collapse in exact key order, as before the sweeps). Also 4-level
+LOD chains (50/20/10/5 % and 10/5/2/1 %) against their finest level alone.
 
 Targets: ``saliency_weighted`` ≤ 1.5× fast-simplification at 1M faces; a
 4-level chain ≤ 1.5× its finest level alone.
@@ -23,7 +24,8 @@ one sample per face plus the vertices, normalised by the bounding-box
 diagonal) and the salient-region error (mean distance from the original's
 top-20 % salient region to the LOD), with saliency from
 ``workers.saliency.get("lee2005")``. Targets: salient-region error ≥ 30 % below
-``qem``'s, global mean ≤ 1.1× ``qem``'s.
+``qem``'s, global mean ≤ 1.1× ``qem``'s. The engine simplifiers also run in
+greedy order there, to show what the sweeps cost.
 
 Inputs are read from ../shared/data and never copied into the repository.
 
@@ -37,6 +39,7 @@ import os
 import statistics
 import sys
 import time
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +54,7 @@ from workers.mesh.repair import prepare_surface  # noqa: E402
 from workers.metrics import error_report  # noqa: E402
 from workers.progress import null_progress  # noqa: E402
 from workers.saliency import get as get_method  # noqa: E402
-from workers.simplify import get  # noqa: E402
+from workers.simplify import engine, get  # noqa: E402
 from workers.simplify.lod import lod_chain  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "common-3d-test-models" / "data"
@@ -61,6 +64,7 @@ MESHES = {
     "igea": DATA / "igea_triangulated_from_tristrips.ply",
 }
 NAMES = ["qem", "saliency_weighted", "blended", "preserve"]
+GREEDY = " (greedy order)"
 
 
 def load(path: Path) -> trimesh.Trimesh:
@@ -70,6 +74,18 @@ def load(path: Path) -> trimesh.Trimesh:
 def saliency_of(mesh: trimesh.Trimesh) -> np.ndarray:
     method = get_method("lee2005")
     return method.compute(mesh, method.params(), null_progress)
+
+
+@contextmanager
+def greedy_order():
+    """The engine without its sweep phase: every collapse in exact key order (the
+    engine before sweeps; ``engine._GREEDY_SHARE`` = 1)."""
+    saved = engine._GREEDY_SHARE
+    engine._GREEDY_SHARE = 1.0
+    try:
+        yield
+    finally:
+        engine._GREEDY_SHARE = saved
 
 
 def timed(fn, repeats: int) -> tuple[float, object]:
@@ -104,6 +120,10 @@ def speed(label, mesh, sal, repeats, peer_pml):
         )  # noqa: E501
         row[name + "_faces"] = len(lod.faces)
     s = get("saliency_weighted")
+    with greedy_order():
+        row["sw_greedy"], _ = timed(
+            lambda: s.simplify(mesh, sal, target, s.params(), null_progress), repeats
+        )
     previous = os.environ.get("SALIENCE_THREADS")
     os.environ["SALIENCE_THREADS"] = "1"
     try:
@@ -137,9 +157,10 @@ def quality(label, mesh, sal):
     rows = []
     for ratio in (0.05, 0.01):
         target = int(len(mesh.faces) * ratio)
-        for name in NAMES:
-            s = get(name)
-            lod = s.simplify(mesh, sal, target, s.params(), null_progress)
+        for name in NAMES + [n + GREEDY for n in NAMES[1:]]:
+            s = get(name.removesuffix(GREEDY))
+            with greedy_order() if name.endswith(GREEDY) else nullcontext():
+                lod = s.simplify(mesh, sal, target, s.params(), null_progress)
             out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
             rep = error_report(mesh, sal, out)
             rows.append({
@@ -187,7 +208,7 @@ def main() -> None:
     print("\n## Speed to 10% of faces (median of", args.repeats, "runs, seconds;",
           f"engine threads: {job_threads()})\n")  # fmt: skip
     head = ("| mesh | faces | qem | saliency_weighted | blended | preserve | sw / qem "
-            "| sw 1 thread | sw 1 thread / qem |")  # fmt: skip
+            "| sw, greedy order | sw / greedy | sw 1 thread | sw 1 thread / qem |")  # fmt: skip
     if peer_pml:
         head += " pymeshlab (1 run) |"
     print(head)
@@ -200,7 +221,8 @@ def main() -> None:
         r = speed(label, meshes[label], sal[label], reps, peer_pml)
         line = (f"| {label} | {r['faces']} | {r['qem']:.3f} | {r['saliency_weighted']:.3f} | "
                 f"{r['blended']:.3f} | {r['preserve']:.3f} | "
-                f"{r['saliency_weighted'] / r['qem']:.2f}× | {r['sw_1']:.3f} | "
+                f"{r['saliency_weighted'] / r['qem']:.2f}× | {r['sw_greedy']:.3f} | "
+                f"{r['saliency_weighted'] / r['sw_greedy']:.2f}× | {r['sw_1']:.3f} | "
                 f"{r['sw_1'] / r['qem']:.2f}× |")  # fmt: skip
         if peer_pml:
             line += f" {r['pymeshlab']:.2f} |"

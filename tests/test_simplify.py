@@ -115,7 +115,13 @@ def test_open_mesh_keeps_its_boundary_and_components():
         assert np.allclose(rim_z, 0.5, atol=0.01)
 
 
-def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump):
+@pytest.mark.parametrize("sweeps", [False, True], ids=["greedy", "sweeps"])
+def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump, sweeps, monkeypatch):
+    if sweeps:  # the sweep phase (which large levels take) alone, for the whole level
+        from workers.simplify import engine
+
+        monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
+        monkeypatch.setattr(engine, "_GREEDY_SHARE", 0.0)
     mesh, saliency = bump
     on_bump = bump_vertices(mesh)
     counts = {}
@@ -640,7 +646,9 @@ def test_partitioned_pass_has_the_error_of_one_heap(partitioned, name, monkeypat
     # any change of order moves the error of one run by up to ±9 % (measured), so
     # the check is over three bumps: no bias, and no run far off.
     from workers.metrics import error_report
+    from workers.simplify import engine
 
+    monkeypatch.setattr(engine, "_GREEDY_SHARE", 1.0)  # no sweeps: rounds against one heap
     s = get(name)
     ratios = []
     for direction in ((0, 0, 1), (1, 0, 0), (0.3, 0.5, 0.8)):
@@ -660,6 +668,86 @@ def test_partitioned_pass_has_the_error_of_one_heap(partitioned, name, monkeypat
     ratios = np.array(ratios)
     assert np.all(ratios < 1.2)
     assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
+
+
+def _bump_errors(name, monkeypatch, settings):
+    """(Hausdorff mean, salient-region mean) of ``name`` to 1/12 of the faces on three
+    bumped 20K-face spheres, for each dict of engine attributes in ``settings``."""
+    from workers.metrics import error_report
+    from workers.simplify import engine
+
+    s = get(name)
+    errors = []
+    for direction in ((0, 0, 1), (1, 0, 0), (0.3, 0.5, 0.8)):
+        mesh = bumpy_sphere(subdivisions=5, direction=direction)  # 20480 faces
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
+        sal = np.exp(-((np.arccos(np.clip(unit @ d, -1, 1)) / 0.3) ** 2))
+        row = []
+        for attrs in settings:
+            for key, value in attrs.items():
+                monkeypatch.setattr(engine, key, value)
+            lod = s.simplify(mesh, sal, len(mesh.faces) // 12, s.params(), null_progress)
+            rep = error_report(mesh, sal, trimesh.Trimesh(lod.vertices, lod.faces,
+                                                          process=False))  # fmt: skip
+            row.append((rep["hausdorff"]["mean"], rep["salient_region"]["mean"]))
+        errors.append(row)
+    return np.array(errors)  # (bump, setting, metric)
+
+
+@pytest.mark.parametrize("name", ENGINE)
+def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
+    # The sweep phase takes the cheap collapses in curve order instead of key order;
+    # the last tenth of each level's collapses are greedy. Same bounds as the
+    # partitioned pass against one heap (single runs on a sphere move by up to ±9 %
+    # with any change of order): no bias, and no run far off.
+    from workers.simplify import engine
+
+    monkeypatch.setenv("SALIENCE_THREADS", "1")
+    monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)  # sweep these small meshes too
+    swept = []
+    original = engine._Kernel.run
+
+    def spy(self, *args, sweep=None, **kwargs):
+        if sweep is not None:
+            swept.append(True)
+        return original(self, *args, sweep=sweep, **kwargs)
+
+    monkeypatch.setattr(engine._Kernel, "run", spy)
+    errors = _bump_errors(name, monkeypatch, [{"_GREEDY_SHARE": 1.0}, {"_GREEDY_SHARE": 0.1}])
+    assert len(swept) >= 3  # the sweeps ran (and only in the second setting)
+    ratios = errors[:, 1] / errors[:, 0]
+    assert np.all(ratios < 1.2)
+    assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
+
+
+def test_sweeps_take_most_collapses_and_leave_the_last_tenth_to_the_heap(bump20k,
+                                                                       monkeypatch):  # fmt: skip
+    from workers.simplify import engine
+
+    monkeypatch.setenv("SALIENCE_THREADS", "1")
+    monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
+    faces_before = []
+    original = engine._Kernel.run
+
+    def spy(self, H, state, *args, sweep=None, **kwargs):
+        if sweep is not None:
+            faces_before.append(int(state[1]))
+            code = original(self, H, state, *args, sweep=sweep, **kwargs)
+            removed.append(faces_before[-1] - int(state[1]))
+            return code
+        return original(self, H, state, *args, **kwargs)
+
+    removed: list[int] = []
+    monkeypatch.setattr(engine._Kernel, "run", spy)
+    mesh, saliency = bump20k
+    target = 2000
+    lod = get("saliency_weighted").simplify(mesh, saliency, target, None, null_progress)
+    assert len(removed) >= 2  # several passes, each with a raised key limit
+    level = len(mesh.faces) - target
+    # the sweeps stop when a tenth of the level is left, or a pass stalls
+    assert 0.5 * level <= sum(removed) <= 0.9 * level + 4
+    assert abs(len(lod.faces) - target) <= 0.01 * target
 
 
 def test_partitioned_pass_keeps_preserved_vertices(bump, partitioned):

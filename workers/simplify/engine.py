@@ -56,6 +56,15 @@ _PARTITION_FREE_REFS = 3
 # Each round of the partitioned pass collapses keys up to this factor above the
 # cheapest key of all partitions.
 _ROUND_SLACK = 1.5
+# Sweeps (see collapse, Notes): each pass collapses, in curve order, the edges
+# whose key is at most this quantile of the current best keys...
+_SWEEP_QUANTILE = 0.3
+# ...until this share of a level's collapses is left to the exact greedy order.
+_GREEDY_SHARE = 0.1
+# A pass that removes less than this share of what is left to sweep ends the sweeps.
+_SWEEP_MIN_PROGRESS = 0.01
+# The quantile is estimated from every this-many-th vertex.
+_SWEEP_SAMPLE = 8
 
 
 # --------------------------------------------------------------------------
@@ -776,12 +785,20 @@ def _rebuild_heap(pos, Q, sal, seam, faces, face_alive, vstart, vcount, ref_face
 @nb.njit(cache=True, nogil=True)
 def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, ref_corner,
          alive, blocked, boundary, parent, bestkey, partner, key2, partner2, H, hpos, state,
-         target, cq, cs, flip_cos, has_seams, max_key, mark, wv_seen, ww_seen):  # fmt: skip
+         target, cq, cs, flip_cos, has_seams, max_key, mark, wv_seen, ww_seen, sweep, vlo,
+         vhi):  # fmt: skip
     """Collapse until ``state[1]`` (live faces) ≤ target, or until the cheapest
-    key exceeds ``max_key``. ``state`` holds [heap size, live faces, refs used,
-    collapses, tick of ``mark``, end of this call's refs region]; ``mark``,
-    ``wv_seen`` and ``ww_seen`` are the caller's scratch (n entries; the seen
-    arrays only with seams), kept between calls. Returns a code.
+    key exceeds ``max_key``.
+
+    With ``sweep``, the heap is neither read nor kept: the vertices of
+    [vlo, vhi) are visited once in index (curve) order and each one whose best
+    edge has a key ≤ ``max_key`` collapses it if it may; bests stay exact, so
+    a heap can be rebuilt from them afterwards (:func:`_heap_from_bests`).
+
+    ``state`` holds [heap size, live faces, refs used, collapses, tick of
+    ``mark``, end of this call's refs region]; ``mark``, ``wv_seen`` and
+    ``ww_seen`` are the caller's scratch (n entries; the seen arrays only with
+    seams), kept between calls. Returns a code.
 
     Runs without the GIL: several calls may run at once on disjoint vertex
     ranges whose interface is blocked, each with its own heap, state, scratch
@@ -805,15 +822,33 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
     map_from = np.empty(2, dtype=np.int64)
     map_to = np.empty(2, dtype=np.int64)
     code = _DONE
+    cursor = vlo
+    # A sweep skips vertices next to one of its collapses (fast-simplification's
+    # "dirty" triangles): a survivor would otherwise collapse again as the sweep
+    # reaches it and grow into a high-valence vertex.
+    dirty = np.zeros(vhi - vlo if sweep else 0, dtype=np.bool_)
     while nfaces > target:
-        if size == 0:
-            code = _HEAP_EMPTY
-            break
-        kbits[0] = H[_H0, 0]
-        if kbuf[0] > max_key:
-            code = _KEY_LIMIT
-            break
-        a = H[_H0, 1]
+        if sweep:
+            a = -1
+            while cursor < vhi:
+                c0 = cursor
+                cursor += 1
+                if (alive[c0] and not blocked[c0] and partner[c0] >= 0
+                        and bestkey[c0] <= max_key and not dirty[c0 - vlo]):  # fmt: skip
+                    a = c0
+                    break
+            if a < 0:
+                code = _KEY_LIMIT
+                break
+        else:
+            if size == 0:
+                code = _HEAP_EMPTY
+                break
+            kbits[0] = H[_H0, 0]
+            if kbuf[0] > max_key:
+                code = _KEY_LIMIT
+                break
+            a = H[_H0, 1]
         b = np.int64(partner[a])
         ok, fa, fb, tick = _check(a, b, pos, Q, seam, wedge, faces, face_alive, vstart, vcount,
                                   ref_face, ref_corner, blocked, boundary, mark, tick,
@@ -847,14 +882,16 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
                     found = order[t]
                     break
             if found < 0:
-                size = _hremove(H, hpos, size, a)
+                if not sweep:
+                    size = _hremove(H, hpos, size, a)
                 partner[a] = -1
             else:
                 partner[a] = cand[found]
                 bestkey[a] = ckey[found]
                 partner2[a] = -1
                 kbuf[0] = ckey[found]
-                size = _hset(H, hpos, size, a, kbits[0])
+                if not sweep:
+                    size = _hset(H, hpos, size, a, kbits[0])
             continue
         # ---- apply: the endpoint nearer the new position survives ------------
         if ref_used + fa + fb > cap_refs:
@@ -918,12 +955,18 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
         vcount[v] = 0
         parent[v] = u
         ncollapse += 1
-        size = _hremove(H, hpos, size, v)
+        if not sweep:
+            size = _hremove(H, hpos, size, v)
         partner[v] = -1
         partner2[v] = -1
         # ---- new keys: u's edges, and neighbours whose best edge changed ----
         tick += 1
         nn, nbr = _neighbours(u, faces, face_alive, vstart, vcount, ref_face, mark, tick, nbr)
+        if sweep:
+            dirty[u - vlo] = True
+            for t in range(nn):
+                if vlo <= nbr[t] < vhi:
+                    dirty[nbr[t] - vlo] = True
         if seam.shape[0] > 0:
             seam[u] = _is_seam(u, faces, face_alive, wedge, vstart, vcount, ref_face, ref_corner)
             for t in range(nn):
@@ -964,14 +1007,16 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
                         bestkey[w] = key2[w]
                         partner2[w] = -1
                     kbuf[0] = bestkey[w]
-                    size = _hset(H, hpos, size, w, kbits[0])
+                    if not sweep:
+                        size = _hset(H, hpos, size, w, kbits[0])
                     continue
                 tick += 1
                 kw, pw2, kw2, qw2, nbr2 = _best_two(w, pos, Q, sal, seam, faces, face_alive,
                                                     vstart, vcount, ref_face, blocked, mark,
                                                     tick, nbr2, cq, cs, tmpq2, tmpp)  # fmt: skip
                 if pw2 < 0:
-                    size = _hremove(H, hpos, size, w)
+                    if not sweep:
+                        size = _hremove(H, hpos, size, w)
                     partner[w] = -1
                     partner2[w] = -1
                 else:
@@ -980,21 +1025,24 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
                     partner2[w] = qw2
                     key2[w] = kw2
                     kbuf[0] = kw
-                    size = _hset(H, hpos, size, w, kbits[0])
+                    if not sweep:
+                        size = _hset(H, hpos, size, w, kbits[0])
             elif k < bestkey[w]:
                 partner2[w] = pw  # the old best is now exactly the second
                 key2[w] = bestkey[w]
                 partner[w] = u
                 bestkey[w] = k
                 kbuf[0] = k
-                size = _hset(H, hpos, size, w, kbits[0])
+                if not sweep:
+                    size = _hset(H, hpos, size, w, kbits[0])
             elif q2 == a or q2 == b:
                 partner2[w] = -1
             elif q2 >= 0 and k < key2[w]:
                 partner2[w] = u
                 key2[w] = k
         if bp < 0:
-            size = _hremove(H, hpos, size, u)
+            if not sweep:
+                size = _hremove(H, hpos, size, u)
             partner[u] = -1
             partner2[u] = -1
         else:
@@ -1003,7 +1051,8 @@ def _run(pos, Q, sal, seam, wedge, faces, face_alive, vstart, vcount, ref_face, 
             partner2[u] = bp2
             key2[u] = best2
             kbuf[0] = best
-            size = _hset(H, hpos, size, u, kbits[0])
+            if not sweep:
+                size = _hset(H, hpos, size, u, kbits[0])
     state[0] = size
     state[1] = nfaces
     state[2] = ref_used
@@ -1300,6 +1349,8 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
         if i == 0 and not split:
             progress(0.1, "edge heap")
             state[0] = kernel.rebuild_heap(H, 0, n)
+        if not split:
+            kernel.serial_sweeps(state, H, target, report)
         kernel.serial(state, H, target)
         snap = _snapshot(pos * diag + centre, faces_w, face_alive, sal)
         snap.source = order[snap.source]
@@ -1458,7 +1509,11 @@ class _Kernel:
             self.partner, self.key2, self.partner2, H, self.hpos, self.cq, self.cs, vlo, vhi,
         )  # fmt: skip
 
-    def run(self, H, state, target, blocked=None, max_key=np.inf, mark=None, seen=None) -> int:
+    def run(self, H, state, target, blocked=None, max_key=np.inf, mark=None, seen=None,
+            sweep=None) -> int:
+        """Collapses from the heap H, or with ``sweep=(vlo, vhi)`` one sweep of that
+        vertex range up to ``max_key`` (see :func:`_run`)."""
+        vlo, vhi = sweep if sweep is not None else (0, 0)
         r = self.refs
         wv, ww = seen if seen is not None else (self.wv_seen, self.ww_seen)
         return _run(
@@ -1467,7 +1522,7 @@ class _Kernel:
             self.blocked if blocked is None else blocked, self.boundary, self.parent,
             self.bestkey, self.partner, self.key2, self.partner2, H, self.hpos, state, target,
             self.cq, self.cs, self.flip_cos, self.has_seams, max_key,
-            self.mark if mark is None else mark, wv, ww,
+            self.mark if mark is None else mark, wv, ww, sweep is not None, vlo, vhi,
         )  # fmt: skip
 
     def compact_refs(self, state, live_faces: int) -> None:
@@ -1498,6 +1553,69 @@ class _Kernel:
                 self.seams_relaxed = True
             last_rebuild_collapses = int(state[3])
             state[0] = self.rebuild_heap(H, 0, self.n)
+
+    def sweeps(self, states, heaps, bounds, lock, marks, seens, faces_left: int, stop: int,
+               pool, compacted, report) -> int:
+        """The sweep phase of a level (see :func:`collapse`, Notes), on the runs
+        ``states`` / ``heaps`` over the vertex ranges ``bounds`` (one thread per
+        run from ``pool``, or None for one run). Each run's ``state[1]`` is its
+        face budget. ``compacted(live_faces)`` compacts the refs and resets the
+        runs' regions. Returns the live faces after it; every run's heap is then
+        rebuilt from the current bests."""
+        parts = len(states)
+        sweep_stop = stop + int(_GREEDY_SHARE * (faces_left - stop))
+        heaps_current = True
+        while faces_left > sweep_stop:
+            sample = slice(None, None, _SWEEP_SAMPLE)
+            live = self.alive[sample] & ~lock[sample] & (self.partner[sample] >= 0)
+            keys = self.bestkey[sample][live]
+            if keys.size == 0:
+                break
+            tau = float(np.quantile(keys, _SWEEP_QUANTILE))
+            # Free collapses (key 0: flat patches) go faster from the heap, which
+            # takes them next to each other (a stack, in effect) while a sweep
+            # meets them apart; so they are taken greedily while the heap is current.
+            greedy = heaps_current and tau <= 0.0
+            share = -(-(faces_left - sweep_stop) // parts)
+            for st in states:
+                st[1] = share
+
+            def one(p, tau=tau, greedy=greedy):
+                return self.run(heaps[p], states[p], 0, lock, tau, marks[p], seens[p],
+                                sweep=None if greedy else (bounds[p], bounds[p + 1]))  # fmt: skip
+
+            codes = list(pool.map(one, range(parts))) if pool is not None else [one(0)]
+            heaps_current = heaps_current and greedy
+            done = sum(share - int(st[1]) for st in states)
+            faces_left -= done
+            report(faces_left)
+            if _REFS_FULL in codes:
+                compacted(faces_left)
+            elif done < _SWEEP_MIN_PROGRESS * share * parts:
+                break
+        if not heaps_current:
+            for p in range(parts):
+                states[p][0] = self.heap_from_bests(heaps[p], bounds[p], bounds[p + 1], lock)
+        return faces_left
+
+    def serial_sweeps(self, state, H, target: int, report) -> None:
+        """The sweep phase on one thread, over all vertices, when the level
+        removes at least ``_PARALLEL_MIN_FACES`` faces; H is rebuilt after it."""
+        start = int(state[1])
+        if start - target < _PARALLEL_MIN_FACES:
+            return
+        run = np.array([state[0], 0, state[2], 0, state[4], state[5]], dtype=np.int64)
+
+        def compacted(live_faces):
+            self.compact_refs(state, live_faces)
+            run[2], run[5] = state[2], state[5]
+
+        left = self.sweeps([run], [H], np.array([0, self.n]), self.blocked, [self.mark],
+                           [(self.wv_seen, self.ww_seen)], start, target, None, compacted,
+                           lambda x: report((start - x) / max(start - target, 1)))  # fmt: skip
+        state[0], state[1], state[2] = run[0], left, run[2]
+        state[3] += run[3]
+        state[4] = run[4]
 
     def partitioned(self, state, H, target: int, parts: int, pool, report) -> bool:
         """Most of the way to ``target`` on ``parts`` threads (see :func:`collapse`).
@@ -1552,6 +1670,16 @@ class _Kernel:
             build = lambda p: self.rebuild_heap(heaps[p], bounds[p], bounds[p + 1], lock)  # noqa: E731
         for st, size in zip(states, pool.map(build, range(parts)), strict=True):
             st[0] = size
+
+        def compacted(live_faces):
+            self.compact_refs(state, live_faces)
+            regions()
+
+        def swept(left):
+            report((start - left) / (start - target))
+
+        faces_left = self.sweeps(states, heaps, bounds, lock, marks, seens, faces_left, stop,
+                                 pool, compacted, swept)  # fmt: skip
         keybuf = np.empty(1, dtype=np.int64)
         while faces_left > stop:
             tops = []

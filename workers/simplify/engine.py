@@ -1179,6 +1179,39 @@ def collapse(
     both cores; Hausdorff mean and salient-region error equal to the
     one-thread run's within 1 %); 4.60 s → 2.54 s on Loop-subdivided igea.
 
+    Sweep phase (a level that removes at least 50,000 faces, on the partitioned
+    pass's ranges or on one thread): before the heap, passes over the vertices
+    in curve order collapse each vertex's best edge whose key is at most the
+    30th percentile of the current best keys (estimated from every 8th vertex),
+    under all the validity tests above, keeping the bests exact but no heap. A
+    pass skips the vertices next to one of its own collapses (as
+    fast-simplification skips "dirty" triangles): otherwise a survivor collapses
+    again when the sweep reaches it and grows into a high-valence vertex. Each
+    pass raises the key limit to the new percentile; when a tenth of the
+    level's collapses is left (or a pass removes under 1 % of what is left to
+    sweep) the heaps are rebuilt from the bests and finish the level in exact
+    key order. Free collapses (key 0, the flat patches of a midpoint
+    subdivision) stay with the heap while it is current, since the heap takes
+    them one next to the other (in effect a stack, the neighbourhood still in
+    cache) and a sweep meets them apart. Why: on a smooth mesh the heap pops
+    collapses all over the surface, so nearly every collapse starts with cold
+    memory; a sweep walks the surface. This is fast-simplification's own
+    schedule (threshold passes over the mesh) for the cheap early collapses,
+    whose order matters least; the costly last ones stay greedy. Measured on
+    the 2-core machine (shared, noisy: single runs vary by ±20 %),
+    saliency-weighted, Loop-subdivided igea 1.07M faces → 10 %, two threads,
+    median of 3 in one process: greedy 5.03 s, sweeps 3.76 s (−25 %),
+    fast-simplification 2.10 s; Hausdorff mean +4.7 %, salient-region error
+    −0.3 %. Percentiles 0.5 / 0.7 and a greedy twentieth were no faster
+    (3.59–3.80 s) and had up to +12 % error. On the midpoint-subdivided 1M
+    mesh it is neutral (4.0–4.5 s against 4.1–4.3 s); on horse, nefertiti and
+    igea at 5 % and 1 % the error ratios to ``qem`` move by ≤ 0.04, except
+    horse at 1 % (saliency-weighted Hausdorff mean 0.79 → 0.97 of ``qem``'s,
+    where any change of order moves it: one thread gives 0.84 greedy). Tests
+    check the sweeps against the exact order on three bumped spheres and that
+    the sweeps alone keep the salient bump (57 of its vertices at 500 faces,
+    against 16 with no key limit, i.e. curve order alone, and 9 for ``qem``).
+
     Face quadrics are weighted by face area (Garland and Heckbert 1997 leave the
     weighting open; area weighting makes the error independent of tessellation
     density).

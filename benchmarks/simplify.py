@@ -3,7 +3,7 @@
 Speed: ``qem`` (fast-simplification, the peer), ``saliency_weighted``,
 ``blended`` and ``preserve`` (and pymeshlab's quality-weighted quadric edge
 collapse when pymeshlab is importable; it is never a dependency) to 10 % of the
-faces, median of ``--repeats`` runs, on real meshes and on igea subdivided to
+faces, median of ``--repeats`` interleaved runs, on real meshes and on igea subdivided to
 ~1M faces (midpoint subdivision once, 1.07M) and ~4M faces (twice, 4.3M). The
 subdivided meshes' saliency is igea's Lee 2005 map carried to each new vertex
 from its nearest original vertex (saliency time is not part of any timing).
@@ -88,13 +88,30 @@ def greedy_order():
         engine._GREEDY_SHARE = saved
 
 
-def timed(fn, repeats: int) -> tuple[float, object]:
-    times, out = [], None
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Median time of each callable over ``repeats`` rounds, one call of each per
+    round, so that the shared machine's drift (±20 % over minutes) falls on all
+    of them alike rather than on whichever ran last."""
+    times: dict = {k: [] for k in fns}
     for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+@contextmanager
+def one_thread():
+    previous = os.environ.get("SALIENCE_THREADS")
+    os.environ["SALIENCE_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        if previous is None:
+            del os.environ["SALIENCE_THREADS"]
+        else:
+            os.environ["SALIENCE_THREADS"] = previous
 
 
 def pymeshlab_simplify(mesh, saliency, target):
@@ -113,29 +130,19 @@ def pymeshlab_simplify(mesh, saliency, target):
 def speed(label, mesh, sal, repeats, peer_pml):
     target = len(mesh.faces) // 10
     row = {"mesh": label, "faces": len(mesh.faces)}
-    for name in NAMES:
+
+    def run(name, context=nullcontext):
         s = get(name)
-        row[name], lod = timed(
-            lambda s=s: s.simplify(mesh, sal, target, s.params(), null_progress), repeats
-        )  # noqa: E501
-        row[name + "_faces"] = len(lod.faces)
-    s = get("saliency_weighted")
-    with greedy_order():
-        row["sw_greedy"], _ = timed(
-            lambda: s.simplify(mesh, sal, target, s.params(), null_progress), repeats
-        )
-    previous = os.environ.get("SALIENCE_THREADS")
-    os.environ["SALIENCE_THREADS"] = "1"
-    try:
-        row["sw_1"], _ = timed(lambda: s.simplify(mesh, sal, target, s.params(), null_progress),
-                               repeats)  # fmt: skip
-    finally:
-        if previous is None:
-            del os.environ["SALIENCE_THREADS"]
-        else:
-            os.environ["SALIENCE_THREADS"] = previous
+        with context():
+            row[name + "_faces"] = len(s.simplify(mesh, sal, target, s.params(),
+                                                  null_progress).faces)  # fmt: skip
+
+    fns = {name: (lambda name=name: run(name)) for name in NAMES}
+    fns["sw_greedy"] = lambda: run("saliency_weighted", greedy_order)
+    fns["sw_1"] = lambda: run("saliency_weighted", one_thread)
+    row.update(interleaved(fns, repeats))
     if peer_pml:
-        row["pymeshlab"], _ = timed(lambda: pymeshlab_simplify(mesh, sal, target), 1)
+        row.update(interleaved({"pymeshlab": lambda: pymeshlab_simplify(mesh, sal, target)}, 1))
     return row
 
 
@@ -145,11 +152,11 @@ def chain_speed(label, mesh, sal, repeats, fractions):
     out = {"mesh": label}
     for name in ("qem", "saliency_weighted"):
         s = get(name)
-        t_fine, _ = timed(
-            lambda s=s: s.simplify(mesh, sal, targets[0], s.params(), null_progress), repeats
-        )  # noqa: E501
-        t_chain, _ = timed(lambda s=s: lod_chain(mesh, sal, targets, s, s.params()), repeats)
-        out[name] = (t_fine, t_chain)
+        t = interleaved({
+            "fine": lambda s=s: s.simplify(mesh, sal, targets[0], s.params(), null_progress),
+            "chain": lambda s=s: lod_chain(mesh, sal, targets, s, s.params()),
+        }, repeats)  # fmt: skip
+        out[name] = (t["fine"], t["chain"])
     return out
 
 

@@ -121,6 +121,7 @@ def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump, sweeps,
         from workers.simplify import engine
 
         monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
+        monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", 1)
         monkeypatch.setattr(engine, "_GREEDY_SHARE", 0.0)
     mesh, saliency = bump
     on_bump = bump_vertices(mesh)
@@ -598,6 +599,7 @@ def partitioned(monkeypatch):
     from workers.simplify import engine
 
     monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
+    monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", 1)  # and its sweep phase
     monkeypatch.setenv("SALIENCE_THREADS", "2")
     ran: list[bool] = []
     original = engine._Kernel.partitioned
@@ -705,6 +707,7 @@ def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
 
     monkeypatch.setenv("SALIENCE_THREADS", "1")
     monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)  # sweep these small meshes too
+    monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", 1)
     swept = []
     original = engine._Kernel.run
 
@@ -721,8 +724,9 @@ def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
     assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
 
 
-def test_sweeps_take_most_collapses_and_leave_the_last_tenth_to_the_heap(bump20k,
-                                                                       monkeypatch):  # fmt: skip
+def test_sweeps_take_most_of_a_large_level_and_leave_the_last_tenth_to_the_heap(
+    bump20k, monkeypatch
+):
     from workers.simplify import engine
 
     monkeypatch.setenv("SALIENCE_THREADS", "1")
@@ -742,6 +746,9 @@ def test_sweeps_take_most_collapses_and_leave_the_last_tenth_to_the_heap(bump20k
     monkeypatch.setattr(engine._Kernel, "run", spy)
     mesh, saliency = bump20k
     target = 2000
+    get("saliency_weighted").simplify(mesh, saliency, target, None, null_progress)
+    assert removed == []  # a level that starts below _SWEEP_MIN_FACES is all greedy
+    monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", len(mesh.faces))
     lod = get("saliency_weighted").simplify(mesh, saliency, target, None, null_progress)
     assert len(removed) >= 2  # several passes, each with a raised key limit
     level = len(mesh.faces) - target

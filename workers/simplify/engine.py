@@ -61,6 +61,9 @@ _ROUND_SLACK = 1.5
 _SWEEP_QUANTILE = 0.3
 # ...until this share of a level's collapses is left to the exact greedy order.
 _GREEDY_SHARE = 0.1
+# Levels that start with fewer live faces take no sweeps: their working set is
+# within a few times the cache, and the sweeps bought nothing there (see Notes).
+_SWEEP_MIN_FACES = 500_000
 # A pass that removes less than this share of what is left to sweep ends the sweeps.
 _SWEEP_MIN_PROGRESS = 0.01
 # The quantile is estimated from every this-many-th vertex.
@@ -1179,8 +1182,9 @@ def collapse(
     both cores; Hausdorff mean and salient-region error equal to the
     one-thread run's within 1 %); 4.60 s → 2.54 s on Loop-subdivided igea.
 
-    Sweep phase (a level that removes at least 50,000 faces, on the partitioned
-    pass's ranges or on one thread): before the heap, passes over the vertices
+    Sweep phase (a level that starts with at least 500,000 faces and removes at
+    least 50,000, on the partitioned pass's ranges or on one thread): before
+    the heap, passes over the vertices
     in curve order collapse each vertex's best edge whose key is at most the
     30th percentile of the current best keys (estimated from every 8th vertex),
     under all the validity tests above, keeping the bests exact but no heap. A
@@ -1596,6 +1600,8 @@ class _Kernel:
         runs' regions. Returns the live faces after it; every run's heap is then
         rebuilt from the current bests."""
         parts = len(states)
+        if faces_left < _SWEEP_MIN_FACES:
+            return faces_left
         sweep_stop = stop + int(_GREEDY_SHARE * (faces_left - stop))
         heaps_current = True
         while faces_left > sweep_stop:
@@ -1633,9 +1639,10 @@ class _Kernel:
 
     def serial_sweeps(self, state, H, target: int, report) -> None:
         """The sweep phase on one thread, over all vertices, when the level
-        removes at least ``_PARALLEL_MIN_FACES`` faces; H is rebuilt after it."""
+        starts with at least ``_SWEEP_MIN_FACES`` faces and removes at least
+        ``_PARALLEL_MIN_FACES``; H is rebuilt after it."""
         start = int(state[1])
-        if start - target < _PARALLEL_MIN_FACES:
+        if start < _SWEEP_MIN_FACES or start - target < _PARALLEL_MIN_FACES:
             return
         run = np.array([state[0], 0, state[2], 0, state[4], state[5]], dtype=np.int64)
 

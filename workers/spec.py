@@ -21,8 +21,9 @@ from workers.saliency import methods
 #: 3: LODs keep attribute seams, local_global's graph-coarsening proxy, spectral in
 #: float32 on the tridiagonal path; 4: the engine's collapse order (8-ary heap,
 #: partitioned pass on SALIENCE_THREADS), BLAS threads in spectral, stats.threads;
-#: 5: spectral reads Eq. 9 elementwise and smooths its bank along normals).
-PIPELINE_VERSION = "5"
+#: 5: spectral reads Eq. 9 elementwise and smooths its bank along normals;
+#: 6: the engine sweeps the cheap collapses of levels that start with >= 500K faces).
+PIPELINE_VERSION = "6"
 
 
 class SpecError(ValueError):

@@ -1184,37 +1184,48 @@ def collapse(
 
     Sweep phase (a level that starts with at least 500,000 faces and removes at
     least 50,000, on the partitioned pass's ranges or on one thread): before
-    the heap, passes over the vertices
-    in curve order collapse each vertex's best edge whose key is at most the
-    30th percentile of the current best keys (estimated from every 8th vertex),
-    under all the validity tests above, keeping the bests exact but no heap. A
-    pass skips the vertices next to one of its own collapses (as
-    fast-simplification skips "dirty" triangles): otherwise a survivor collapses
-    again when the sweep reaches it and grows into a high-valence vertex. Each
-    pass raises the key limit to the new percentile; when a tenth of the
-    level's collapses is left (or a pass removes under 1 % of what is left to
-    sweep) the heaps are rebuilt from the bests and finish the level in exact
-    key order. Free collapses (key 0, the flat patches of a midpoint
-    subdivision) stay with the heap while it is current, since the heap takes
-    them one next to the other (in effect a stack, the neighbourhood still in
-    cache) and a sweep meets them apart. Why: on a smooth mesh the heap pops
-    collapses all over the surface, so nearly every collapse starts with cold
-    memory; a sweep walks the surface. This is fast-simplification's own
+    the heap, passes over the vertices in curve order collapse each vertex's
+    best edge whose key is at most the 30th percentile of the current best keys
+    (estimated from every 8th vertex), under all the validity tests above,
+    keeping the bests exact but no heap. A pass skips the vertices next to one
+    of its own collapses (as fast-simplification skips "dirty" triangles):
+    otherwise a survivor collapses again when the sweep reaches it and grows
+    into a high-valence vertex. Each pass raises the key limit to the new
+    percentile; when a tenth of the level's collapses is left (or a pass
+    removes under 1 % of what is left to sweep) the heaps are rebuilt from the
+    bests and finish the level in exact key order. A level where free
+    collapses abound (its 30th percentile key is 0, as on the flat patches of
+    a midpoint subdivision) takes no sweeps: the heap takes free collapses one
+    next to the other (in effect a stack, the neighbourhood still in cache),
+    where a sweep meets them apart. Why sweep at all: on a smooth mesh the heap
+    pops collapses all over the surface, so nearly every collapse starts with
+    cold memory; a sweep walks the surface. This is fast-simplification's own
     schedule (threshold passes over the mesh) for the cheap early collapses,
     whose order matters least; the costly last ones stay greedy. Measured on
-    the 2-core machine (shared, noisy: single runs vary by ±20 %),
-    saliency-weighted, Loop-subdivided igea 1.07M faces → 10 %, two threads,
-    median of 3 in one process: greedy 5.03 s, sweeps 3.76 s (−25 %),
-    fast-simplification 2.10 s; Hausdorff mean +4.7 %, salient-region error
-    −0.3 %. Percentiles 0.5 / 0.7 and a greedy twentieth were no faster
-    (3.59–3.80 s) and had up to +12 % error. On the midpoint-subdivided 1M
-    mesh it is neutral (4.0–4.5 s against 4.1–4.3 s); on horse, nefertiti and
-    igea at 5 % and 1 % the error ratios to ``qem`` move by ≤ 0.04, except
-    horse at 1 % (saliency-weighted Hausdorff mean 0.79 → 0.97 of ``qem``'s,
-    where any change of order moves it: one thread gives 0.84 greedy). Tests
-    check the sweeps against the exact order on three bumped spheres and that
-    the sweeps alone keep the salient bump (57 of its vertices at 500 faces,
-    against 16 with no key limit, i.e. curve order alone, and 9 for ``qem``).
+    the 2-core machine (shared and noisy: runs drift by ±20 % over minutes, so
+    variants were interleaved), saliency-weighted, 2 threads, → 10 %:
+
+    - Loop-subdivided igea, 1.07M faces, median of 3: greedy 5.03 s, sweeps
+      3.76 s (−25 %), fast-simplification 2.10 s; Hausdorff mean +4.7 %,
+      salient-region error −0.3 %. Percentiles 0.5 / 0.7, or a greedy
+      twentieth, were no faster (3.59–3.80 s) and had up to +12 % error.
+    - Midpoint-subdivided igea, before free-collapse levels were left to the
+      heap (heap rounds of free collapses first, then sweeps): 1.07M faces,
+      5 alternations, 2.86–3.44 s against 3.14–3.82 s greedy (−9 %); but
+      4.3M faces 1.2× slower in three single runs, although no sweep pass ran
+      there (the free collapses reached the last tenth first; only the rounds'
+      face shares differed), for a reason I did not find. Both now take no
+      sweeps.
+    - Below 500K faces (horse, nefertiti, igea 269K) the sweeps changed the
+      time by −18 % to +9 %, within the noise, and raised the Hausdorff mean
+      of saliency-weighted LODs at 5 % and 1 % by 2–6 % (e.g. igea 1 %: 1.11 →
+      1.15 of ``qem``'s; blended and preserve ±2 %). So levels that start below
+      500K faces are all greedy.
+
+    Tests check the sweeps against the exact order on three bumped spheres
+    and that the sweeps alone keep the salient bump (57 of its vertices at 500
+    faces, against 16 with no key limit, i.e. curve order alone, and 9 for
+    ``qem``).
 
     Face quadrics are weighted by face area (Garland and Heckbert 1997 leave the
     weighting open; area weighting makes the error independent of tessellation
@@ -1603,7 +1614,7 @@ class _Kernel:
         if faces_left < _SWEEP_MIN_FACES:
             return faces_left
         sweep_stop = stop + int(_GREEDY_SHARE * (faces_left - stop))
-        heaps_current = True
+        first = True
         while faces_left > sweep_stop:
             sample = slice(None, None, _SWEEP_SAMPLE)
             live = self.alive[sample] & ~lock[sample] & (self.partner[sample] >= 0)
@@ -1611,20 +1622,21 @@ class _Kernel:
             if keys.size == 0:
                 break
             tau = float(np.quantile(keys, _SWEEP_QUANTILE))
-            # Free collapses (key 0: flat patches) go faster from the heap, which
-            # takes them next to each other (a stack, in effect) while a sweep
-            # meets them apart; so they are taken greedily while the heap is current.
-            greedy = heaps_current and tau <= 0.0
+            if first and tau <= 0.0:
+                # Free collapses abound (key 0: flat patches). The heap takes them
+                # one next to the other (a stack, in effect) while a sweep meets
+                # them apart, so such a level stays with the heap.
+                return faces_left
+            first = False
             share = -(-(faces_left - sweep_stop) // parts)
             for st in states:
                 st[1] = share
 
-            def one(p, tau=tau, greedy=greedy):
+            def one(p, tau=tau):
                 return self.run(heaps[p], states[p], 0, lock, tau, marks[p], seens[p],
-                                sweep=None if greedy else (bounds[p], bounds[p + 1]))  # fmt: skip
+                                sweep=(bounds[p], bounds[p + 1]))  # fmt: skip
 
             codes = list(pool.map(one, range(parts))) if pool is not None else [one(0)]
-            heaps_current = heaps_current and greedy
             done = sum(share - int(st[1]) for st in states)
             faces_left -= done
             report(faces_left)
@@ -1632,9 +1644,8 @@ class _Kernel:
                 compacted(faces_left)
             elif done < _SWEEP_MIN_PROGRESS * share * parts:
                 break
-        if not heaps_current:
-            for p in range(parts):
-                states[p][0] = self.heap_from_bests(heaps[p], bounds[p], bounds[p + 1], lock)
+        for p in range(parts):
+            states[p][0] = self.heap_from_bests(heaps[p], bounds[p], bounds[p + 1], lock)
         return faces_left
 
     def serial_sweeps(self, state, H, target: int, report) -> None:

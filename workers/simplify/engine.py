@@ -1211,11 +1211,14 @@ def collapse(
       twentieth, were no faster (3.59–3.80 s) and had up to +12 % error.
     - Midpoint-subdivided igea, before free-collapse levels were left to the
       heap (heap rounds of free collapses first, then sweeps): 1.07M faces,
-      5 alternations, 2.86–3.44 s against 3.14–3.82 s greedy (−9 %); but
-      4.3M faces 1.2× slower in three single runs, although no sweep pass ran
-      there (the free collapses reached the last tenth first; only the rounds'
-      face shares differed), for a reason I did not find. Both now take no
-      sweeps.
+      5 alternations, 2.86–3.44 s against 3.14–3.82 s greedy (−9 %); 4.3M
+      faces 1.2× slower in three single runs, although no sweep pass ran there
+      (the free collapses reached the last tenth first). Both now take no
+      sweeps, so default and greedy are one code path there, and the
+      benchmark's single 4.3M runs still differ by 1.23× (18.9 s against
+      15.3 s): at that size the order of the runs in one process (fresh
+      memory after fast-simplification's run) weighs more than the schedule,
+      and the 1.2× was most likely that too.
     - Below 500K faces (horse, nefertiti, igea 269K) the sweeps changed the
       time by −18 % to +9 %, within the noise, and raised the Hausdorff mean
       of saliency-weighted LODs at 5 % and 1 % by 2–6 % (e.g. igea 1 %: 1.11 →

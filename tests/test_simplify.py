@@ -641,42 +641,11 @@ def test_partitioned_pass_keeps_targets_topology_and_determinism(bump20k, partit
     assert not np.array_equal(single.faces, lod.faces)  # it did take another path
 
 
-@pytest.mark.parametrize("name", ENGINE)
-def test_partitioned_pass_has_the_error_of_one_heap(partitioned, name, monkeypatch):
-    # The rounds take the collapses one heap would take, up to the stopping point
-    # and the band, in another order; on a sphere, where near-equal keys abound,
-    # any change of order moves the error of one run by up to ±9 % (measured), so
-    # the check is over three bumps: no bias, and no run far off.
-    from workers.metrics import error_report
-    from workers.simplify import engine
-
-    monkeypatch.setattr(engine, "_GREEDY_SHARE", 1.0)  # no sweeps: rounds against one heap
-    s = get(name)
-    ratios = []
-    for direction in ((0, 0, 1), (1, 0, 0), (0.3, 0.5, 0.8)):
-        mesh = bumpy_sphere(subdivisions=5, direction=direction)  # 20480 faces
-        d = np.asarray(direction, float) / np.linalg.norm(direction)
-        unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
-        sal = np.exp(-((np.arccos(np.clip(unit @ d, -1, 1)) / 0.3) ** 2))
-        errors = []
-        for threads in ("1", "2"):
-            monkeypatch.setenv("SALIENCE_THREADS", threads)
-            lod = s.simplify(mesh, sal, len(mesh.faces) // 12, s.params(), null_progress)
-            rep = error_report(mesh, sal, trimesh.Trimesh(lod.vertices, lod.faces,
-                                                          process=False))  # fmt: skip
-            errors.append((rep["hausdorff"]["mean"], rep["salient_region"]["mean"]))
-        ratios.append(np.divide(errors[1], errors[0]))
-    assert partitioned == [True, True, True]
-    ratios = np.array(ratios)
-    assert np.all(ratios < 1.2)
-    assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
-
-
-def _bump_errors(name, monkeypatch, settings):
+def _bump_errors(name, settings):
     """(Hausdorff mean, salient-region mean) of ``name`` to 1/12 of the faces on three
-    bumped 20K-face spheres, for each dict of engine attributes in ``settings``."""
+    bumped 20K-face spheres, once after each callable of ``settings`` (which sets up
+    the run: threads, engine constants). Returns an array (bump, setting, metric)."""
     from workers.metrics import error_report
-    from workers.simplify import engine
 
     s = get(name)
     errors = []
@@ -686,15 +655,33 @@ def _bump_errors(name, monkeypatch, settings):
         unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
         sal = np.exp(-((np.arccos(np.clip(unit @ d, -1, 1)) / 0.3) ** 2))
         row = []
-        for attrs in settings:
-            for key, value in attrs.items():
-                monkeypatch.setattr(engine, key, value)
+        for setup in settings:
+            setup()
             lod = s.simplify(mesh, sal, len(mesh.faces) // 12, s.params(), null_progress)
             rep = error_report(mesh, sal, trimesh.Trimesh(lod.vertices, lod.faces,
                                                           process=False))  # fmt: skip
             row.append((rep["hausdorff"]["mean"], rep["salient_region"]["mean"]))
         errors.append(row)
-    return np.array(errors)  # (bump, setting, metric)
+    return np.array(errors)
+
+
+@pytest.mark.parametrize("name", ENGINE)
+def test_partitioned_pass_has_the_error_of_one_heap(partitioned, name, monkeypatch):
+    # The rounds take the collapses one heap would take, up to the stopping point
+    # and the band, in another order; on a sphere, where near-equal keys abound,
+    # any change of order moves the error of one run by up to ±9 % (measured), so
+    # the check is over three bumps: no bias, and no run far off.
+    from workers.simplify import engine
+
+    monkeypatch.setattr(engine, "_GREEDY_SHARE", 1.0)  # no sweeps: rounds against one heap
+    def threads(n):
+        return lambda: monkeypatch.setenv("SALIENCE_THREADS", n)
+
+    errors = _bump_errors(name, [threads("1"), threads("2")])
+    assert partitioned == [True, True, True]
+    ratios = errors[:, 1] / errors[:, 0]
+    assert np.all(ratios < 1.2)
+    assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
 
 
 @pytest.mark.parametrize("name", ENGINE)
@@ -717,7 +704,10 @@ def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
         return original(self, *args, sweep=sweep, **kwargs)
 
     monkeypatch.setattr(engine._Kernel, "run", spy)
-    errors = _bump_errors(name, monkeypatch, [{"_GREEDY_SHARE": 1.0}, {"_GREEDY_SHARE": 0.1}])
+    def share(x):
+        return lambda: monkeypatch.setattr(engine, "_GREEDY_SHARE", x)
+
+    errors = _bump_errors(name, [share(1.0), share(0.1)])
     assert len(swept) >= 3  # the sweeps ran (and only in the second setting)
     ratios = errors[:, 1] / errors[:, 0]
     assert np.all(ratios < 1.2)

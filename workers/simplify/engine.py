@@ -1227,7 +1227,7 @@ def collapse(
 
     Tests check the sweeps against the exact order on three bumped spheres
     and that the sweeps alone keep the salient bump (57 of its vertices at 500
-    faces, against 16 with no key limit, i.e. curve order alone, and 9 for
+    faces, against 17 with no key limit, i.e. curve order alone, and 9 for
     ``qem``).
 
     Face quadrics are weighted by face area (Garland and Heckbert 1997 leave the

@@ -13,7 +13,9 @@ Loop-subdivided once (1.07M faces, smooth, no zero-cost collapses) is timed
 too. ``saliency_weighted`` runs on ``SALIENCE_THREADS`` threads (default: all
 cores; fast-simplification uses one); the "sw 1 thread" column is the same
 run on one, and "sw, greedy order" the same run without the engine's sweep
-phase (every collapse in exact key order, as before the sweeps). Also 4-level
+phase (every collapse in exact key order, as before the sweeps); where a level
+takes no sweeps (below 500K faces, or free collapses first) both columns run
+the same code and their ratio shows the machine's noise. Also 4-level
 LOD chains (50/20/10/5 % and 10/5/2/1 %) against their finest level alone.
 
 Targets: ``saliency_weighted`` ≤ 1.5× fast-simplification at 1M faces; a
@@ -24,8 +26,9 @@ one sample per face plus the vertices, normalised by the bounding-box
 diagonal) and the salient-region error (mean distance from the original's
 top-20 % salient region to the LOD), with saliency from
 ``workers.saliency.get("lee2005")``. Targets: salient-region error ≥ 30 % below
-``qem``'s, global mean ≤ 1.1× ``qem``'s. The engine simplifiers also run in
-greedy order there, to show what the sweeps cost.
+``qem``'s, global mean ≤ 1.1× ``qem``'s. These meshes are below the engine's
+``_SWEEP_MIN_FACES``, so their LODs are in greedy order (what the sweeps cost
+in error on the 1M mesh is in the engine's Notes).
 
 Inputs are read from ../shared/data and never copied into the repository.
 
@@ -64,7 +67,6 @@ MESHES = {
     "igea": DATA / "igea_triangulated_from_tristrips.ply",
 }
 NAMES = ["qem", "saliency_weighted", "blended", "preserve"]
-GREEDY = " (greedy order)"
 
 
 def load(path: Path) -> trimesh.Trimesh:
@@ -164,10 +166,9 @@ def quality(label, mesh, sal):
     rows = []
     for ratio in (0.05, 0.01):
         target = int(len(mesh.faces) * ratio)
-        for name in NAMES + [n + GREEDY for n in NAMES[1:]]:
-            s = get(name.removesuffix(GREEDY))
-            with greedy_order() if name.endswith(GREEDY) else nullcontext():
-                lod = s.simplify(mesh, sal, target, s.params(), null_progress)
+        for name in NAMES:
+            s = get(name)
+            lod = s.simplify(mesh, sal, target, s.params(), null_progress)
             out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
             rep = error_report(mesh, sal, out)
             rows.append({

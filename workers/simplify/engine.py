@@ -1652,11 +1652,11 @@ class _Kernel:
         return faces_left
 
     def serial_sweeps(self, state, H, target: int, report) -> None:
-        """The sweep phase on one thread, over all vertices, when the level
-        starts with at least ``_SWEEP_MIN_FACES`` faces and removes at least
-        ``_PARALLEL_MIN_FACES``; H is rebuilt after it."""
+        """The sweep phase on one thread, over all vertices, for a level that
+        removes at least ``_PARALLEL_MIN_FACES`` faces (:meth:`sweeps` decides
+        the rest); H is rebuilt after it if it ran."""
         start = int(state[1])
-        if start < _SWEEP_MIN_FACES or start - target < _PARALLEL_MIN_FACES:
+        if start - target < _PARALLEL_MIN_FACES:
             return
         run = np.array([state[0], 0, state[2], 0, state[4], state[5]], dtype=np.int64)
 

@@ -3,23 +3,28 @@
 Each run is a fresh subprocess (peak RSS per run: ``ru_maxrss`` of the whole process,
 "Δ RSS" its rise during ``compute``). Stage times come from the method's own
 ``progress`` reports (the time from one stage's first report to the next stage's):
-simplify (fast-simplification QEM to ``proxy_vertices``), smoothing bank (Eq. 10–11,
-17), spectra (ten eigendecompositions and Eq. 6–9), map (k-d tree, Laplacian
-smoothing on the full mesh), log. Three implementations of the same equations:
+simplify (fast-simplification QEM to ``--proxy`` vertices), proxy fit (the smaller
+proxy sizes and the distance check that chooses m), smoothing bank (Eq. 10–11, 17), spectra (ten
+eigendecompositions and Eq. 6–9), map (k-d tree, Laplacian smoothing on the full
+mesh), log. The paths timed, all the same equations:
 
-- ``new``: the defaults (float32 decompositions above 1,000 proxy vertices; see
-  ``compute``'s Notes);
+- ``new``: the defaults (m chosen by the mesh, up to ``--proxy``: the fewest of
+  1,000 / 1,500 / 2,000 vertices whose proxy keeps within ε of the surface; float32
+  decompositions above 1,000 proxy vertices; see ``compute``'s Notes);
+- ``fixed m``: the same with m fixed at ``--proxy`` (``proxy_tolerance=0``), the
+  previous version's proxy;
 - ``f64``: the same in float64, ``Params(precision="float64")``;
 - ``reference``: ``_reference_compute``, the equations written straightforwardly
   (dense matrices, the full products of Eq. 9, loops, brute-force nearest point);
   run on the 10K mesh only.
 
 and, as the previous version to time against, ``v4``: pipeline version 4's defaults
-(``eq9_product="matrix"``, ``bank_displacement="full"``, ``min_edge_fraction=0.3``;
-Eq. 9's row sums by the tridiagonal reduction without forming B). It is another
+(``eq9_product="matrix"``, ``bank_displacement="full"``, ``min_edge_fraction=0.3``,
+fixed m; Eq. 9's row sums by the tridiagonal reduction without forming B). It is another
 reading of the paper, so its map is not compared.
 
-Outputs are compared with the f64 map (max |Δ| and Pearson r). Paper: Table I
+Outputs are compared with the f64 map (max |Δ| and Pearson r). The table's ``m`` is
+``--proxy``, ``used`` the proxy size the run took. Paper: Table I
 (dual core 2.4 GHz, 4 GB; QSlim + "saliency detection").
 
 Inputs (../shared/data, never copied into the repository):
@@ -64,10 +69,12 @@ PAPER = [  # Table I: model, vertices, simplification s, saliency detection s
 ]
 KINDS = {
     "new": {},
+    "fixed m": {"proxy_tolerance": 0.0},
     "f64": {"precision": "float64"},
-    "v4": {"eq9_product": "matrix", "bank_displacement": "full", "min_edge_fraction": 0.3},
+    "v4": {"eq9_product": "matrix", "bank_displacement": "full", "min_edge_fraction": 0.3,
+           "proxy_tolerance": 0.0},
 }
-STAGES = ("simplify", "smoothing bank", "spectra", "map to mesh", "log")
+STAGES = ("simplify", "proxy fit", "smoothing bank", "spectra", "map to mesh", "log")
 
 
 def rss_mb() -> float:
@@ -77,6 +84,10 @@ def rss_mb() -> float:
 def stage_of(name: str) -> str:
     if name.startswith("spectrum"):
         return "spectra"
+    if name.startswith("simplify"):
+        return "simplify"
+    if name.startswith("proxy"):  # "proxy fit", "proxy of N vertices"
+        return "proxy fit"
     return name if name in STAGES else "other"
 
 
@@ -108,7 +119,9 @@ def worker(name: str, proxy: int, kind: str, repeats: int, out: str) -> None:
             ends = [t for t, _ in marks[1:]] + [t0 + total]
             for (t, st), t_next in zip(marks, ends, strict=True):
                 stages[stage_of(st)] += t_next - t
-        runs.append({"total": total, "stages": stages})
+        sizes = [int(st.split()[2]) for _, st in marks if st.startswith("proxy of ")]
+        runs.append({"total": total, "stages": stages,
+                     "m_used": sizes[-1] if sizes else None})
     np.save(out, s)
     best = min(runs, key=lambda r: r["total"])
     print(json.dumps({"n": len(mesh.vertices), **best, "rss_before": before,
@@ -150,7 +163,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.only:
             for proxy in a.proxy:
-                kinds = ["new"] if a.no_previous else ["new", "f64", "v4"]
+                kinds = ["new"] if a.no_previous else ["new", "fixed m", "f64", "v4"]
+                if proxy <= 1000:  # no smaller size to choose: 'fixed m' is 'new'
+                    kinds = [k for k in kinds if k != "fixed m"]
                 if not a.no_reference and name == "rocker-arm" and proxy == a.proxy[0]:
                     kinds.append("reference")
                 maps = {}
@@ -169,7 +184,7 @@ def main() -> None:
                         row["r"] = float(np.corrcoef(own, base)[0, 1])
                     print(json.dumps(row), flush=True)
     print()
-    hdr = (f"{'mesh':<10}{'vertices':>10}{'m':>6} {'path':<10}{'load':>5}"
+    hdr = (f"{'mesh':<10}{'vertices':>10}{'m':>6}{'used':>6} {'path':<10}{'load':>5}"
            + "".join(f"{s[:9]:>10}" for s in STAGES)
            + f"{'total s':>9}{'peak MB':>9}{'ΔMB':>6}{'max|Δ|':>9}{'r':>9}")
     print(hdr)
@@ -177,10 +192,13 @@ def main() -> None:
     for r in rows:
         st = "".join(f"{r['stages'][s]:>10.2f}" for s in STAGES)
         diff = f"{r['max_diff']:>9.1e}{r['r']:>9.5f}" if "max_diff" in r else f"{'—':>9}{'—':>9}"
-        print(f"{r['mesh']:<10}{r['n']:>10,}{r['m']:>6} {r['kind']:<10}{r['load']:>5.1f}{st}"
+        used = r["m_used"] if r.get("m_used") else "—"
+        print(f"{r['mesh']:<10}{r['n']:>10,}{r['m']:>6}{used:>6} {r['kind']:<10}"
+              f"{r['load']:>5.1f}{st}"
               f"{r['total']:>9.2f}{r['rss_peak']:>9.0f}{r['rss_peak'] - r['rss_before']:>6.0f}"
               f"{diff}")
-    print("(reference: stages not reported, all under 'other'; max|Δ|, r against f64)")
+    print("(m: proxy_vertices, the most the proxy may have; used: the m chosen by the mesh;"
+          " reference: stages not reported, all under 'other'; max|Δ|, r against f64)")
     print("\nPaper, Table I (Core 2 Duo 2.4 GHz, 4 GB): model, vertices, QSlim s, saliency s")
     for model, nv, simp, sal in PAPER:
         print(f"  {model:<8}{nv:>6}{simp:>9.1f}{sal:>8.1f}   total {simp + sal:.1f}")

@@ -15,14 +15,19 @@ from workers.mesh.errors import MeshError
 from workers.saliency import get
 from workers.saliency.spectral import (
     Params,
+    _canonical,
     _mean_edge,
     _reference_compute,
     compute,
     decomposition_precision,
     dynamic_scale,
+    fit_points,
     moving_average,
+    proxy_fit,
+    proxy_ladder,
     proxy_saliency,
     scale_saliency,
+    simplified,
     smoothing_bank,
     smoothing_iterations,
     spectral_filter,
@@ -156,8 +161,8 @@ def test_float32_maps_match_float64_on_a_2000_vertex_proxy():
     assert decomposition_precision(len(proxy.vertices), Params()) == "float32"
     assert decomposition_precision(1000, Params()) == "float64"
     assert decomposition_precision(4000, Params(precision="float64")) == "float64"
-    double = compute(mesh, Params(precision="float64"))
-    single = compute(mesh, Params(precision="float32"))
+    double = compute(mesh, Params(precision="float64", proxy_tolerance=0))
+    single = compute(mesh, Params(precision="float32", proxy_tolerance=0))
     assert pearson(single, double) >= 0.999
 
 
@@ -195,7 +200,7 @@ def test_summed_scale_saliency_depends_little_on_the_simplified_size():
     # and 2,000.
     mesh = creature(subdivisions=5)  # 10,242 vertices
     a = scale_saliency(mesh, Params(proxy_vertices=1000))
-    b = scale_saliency(mesh, Params(proxy_vertices=2000))
+    b = scale_saliency(mesh, Params(proxy_vertices=2000, proxy_tolerance=0))
     assert pearson(a, b) >= 0.8
 
 
@@ -210,7 +215,7 @@ def test_summed_scale_saliency_depends_little_on_the_simplified_size():
 def test_little_dependence_on_the_simplified_size():
     mesh = creature(subdivisions=5)  # 10,242 vertices
     a = compute(mesh, Params(proxy_vertices=1000))
-    b = compute(mesh, Params(proxy_vertices=2000))
+    b = compute(mesh, Params(proxy_vertices=2000, proxy_tolerance=0))
     assert pearson(a, b) >= 0.8
 
 
@@ -227,10 +232,11 @@ def test_mirror_symmetric_shape_gives_mirror_symmetric_saliency():
     np.testing.assert_allclose(s, s[perm], atol=1e-6)
 
 
-@pytest.mark.parametrize("proxy_vertices", [500, 1000, 2000])
+@pytest.mark.parametrize("proxy_vertices", [500, 1000, 2000, "chosen"])
 def test_a_protrusion_on_a_sphere_is_salient(proxy_vertices):
     mesh = bumped_sphere(subdivisions=5)
-    s = compute(mesh, Params(proxy_vertices=proxy_vertices))
+    fixed = {"proxy_vertices": proxy_vertices, "proxy_tolerance": 0}
+    s = compute(mesh, Params() if proxy_vertices == "chosen" else Params(**fixed))
     d = chord(mesh, (0, 0, 1))
     bump, far = d < 0.3, d > 0.7
     assert auc(s, bump) >= 0.9
@@ -377,13 +383,72 @@ def test_final_smoothing_hides_the_nearest_point_patches_and_scales_with_n_over_
     assert pearson(rough, smooth) > 0.75
 
 
+def pimpled_sphere(count, height, width, subdivisions=6):
+    """A unit sphere covered with ``count`` small Gaussian bumps (Fibonacci-spread):
+    detail at a scale that small proxies cannot follow."""
+    k = np.arange(count) + 0.5
+    z = 1 - 2 * k / count
+    phi = np.pi * (1 + 5**0.5) * k
+    centres = np.c_[np.sqrt(1 - z**2) * np.cos(phi), np.sqrt(1 - z**2) * np.sin(phi), z]
+    return bumped_sphere([(c, height, width) for c in centres], subdivisions)
+
+
+def test_proxy_ladder_runs_from_the_papers_low_end_to_proxy_vertices():
+    assert proxy_ladder(Params()) == [1000, 1500, 2000]
+    assert proxy_ladder(Params(proxy_vertices=3000)) == [1000, 1500, 2250, 3000]
+    assert proxy_ladder(Params(proxy_tolerance=0)) == [2000]
+    assert proxy_ladder(Params(proxy_vertices=400)) == [400]
+
+
+def test_proxy_fit_is_the_mean_distance_from_the_mesh_to_the_proxy_surface():
+    sphere = trimesh.creation.icosphere(subdivisions=5)
+    points = fit_points(sphere.vertices, sphere.faces)
+    assert proxy_fit(points, build_proxy(sphere.vertices, sphere.faces, 10**6)) < 1e-12
+    inflated = build_proxy(sphere.vertices * 1.01, sphere.faces, 10**6)  # identity
+    # Points on the sphere's facets lie ~0.01 inside the inflated facets.
+    assert proxy_fit(points, inflated) == pytest.approx(0.01, rel=0.05)
+
+
+@pytest.mark.parametrize(
+    ("shape", "expected"),
+    [
+        ("smooth", 1000),  # the one-bump 10K sphere
+        ("some detail", 1500),  # 500 bumps, 10 % high
+        ("fine detail", 2000),  # 1,000 narrower bumps: no size fits, the largest
+    ],
+)
+def test_the_proxy_size_is_chosen_by_the_mesh(shape, expected):
+    # m chosen by the mesh: the fewest vertices of the ladder whose proxy (the
+    # 2,000-vertex proxy simplified further) lies within ε (mean distance) of the
+    # surface, else proxy_vertices.
+    mesh = {
+        "smooth": lambda: bumped_sphere(subdivisions=5),
+        "some detail": lambda: pimpled_sphere(500, 0.1, 0.035),
+        "fine detail": lambda: pimpled_sphere(1000, 0.1, 0.02),
+    }[shape]()
+    p = Params()
+    eps = p.epsilon_fraction  # the canonical pose has a unit diagonal
+    v = _canonical(mesh.vertices)
+    points = fit_points(v, mesh.faces)
+    top = build_proxy(v, mesh.faces, p.proxy_vertices)
+    sizes = proxy_ladder(p)
+    fits = [proxy_fit(points, build_proxy(top.vertices, top.faces, m)) for m in sizes]
+    assert fits == sorted(fits, reverse=True)  # more vertices follow the surface closer
+    first_fit = next((m for m, f in zip(sizes, fits, strict=True) if f <= eps), sizes[-1])
+    assert first_fit == expected
+    chosen = simplified(mesh.vertices, mesh.faces, p)
+    assert abs(len(chosen.vertices) - expected) <= 0.05 * expected
+    # Every full vertex maps to its nearest vertex of the chosen proxy.
+    np.testing.assert_array_equal(chosen.nearest, cKDTree(chosen.vertices).query(v)[1])
+
+
 # --- contract and odd input ------------------------------------------------------------
 
 
 def test_registered_with_paper_defaults_and_reports_progress(small_creature):
     method = get("spectral")
     p = method.params()
-    assert p.proxy_vertices == 2000 and p.scales == [1, 2, 3, 4, 5]
+    assert p.proxy_vertices == 2000 and p.proxy_tolerance == 1.0 and p.scales == [1, 2, 3, 4, 5]
     assert p.epsilon_fraction == 0.002 and p.radius_factor == 2.5 and p.average_taps == 9
     assert p.smoothing_iterations == 15
     calls = []

@@ -22,8 +22,9 @@ from workers.saliency import methods
 #: float32 on the tridiagonal path; 4: the engine's collapse order (8-ary heap,
 #: partitioned pass on SALIENCE_THREADS), BLAS threads in spectral, stats.threads;
 #: 5: spectral reads Eq. 9 elementwise and smooths its bank along normals;
-#: 6: the engine sweeps the cheap collapses of levels that start with >= 500K faces).
-PIPELINE_VERSION = "6"
+#: 6: the engine sweeps the cheap collapses of levels that start with >= 500K faces;
+#: 7: spectral's proxy size is chosen by the mesh).
+PIPELINE_VERSION = "7"
 
 
 class SpecError(ValueError):

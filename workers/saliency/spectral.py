@@ -28,6 +28,7 @@ import scipy.linalg.lapack
 import trimesh
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 from workers.config import job_threads
@@ -41,6 +42,7 @@ from workers.geometry.laplacian import (
 from workers.geometry.measures import bounding_box_diagonal
 from workers.geometry.normalisation import minmax_normalise
 from workers.geometry.proxy import Proxy, build_proxy, map_to_full
+from workers.metrics.distance import SurfaceDistance, sample_surface
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import Method, referenced_surface, register
 
@@ -54,6 +56,12 @@ _NULL_TOL = {"float64": 1e-9, "float32": 2e-5}
 _AUTO_FLOAT32_FROM = 1001
 # Edge lengths are clamped to this fraction of the diagonal (zero-length edges).
 _MIN_EDGE = 1e-9
+# m chosen by the mesh: the proxy sizes tried, from the low end of the paper's
+# range (Fig. 10, 11, 18: 1,000–3,000) up to proxy_vertices, each 1.5× the last.
+_PROXY_LADDER_FROM = 1000
+_PROXY_LADDER_STEP = 1.5
+# Area-uniform points of the full mesh whose distance to a proxy measures its fit.
+_PROXY_FIT_SAMPLES = 10_000
 
 
 class Params(BaseModel):
@@ -67,8 +75,20 @@ class Params(BaseModel):
         le=6000,
         description=(
             "m, the vertex count of the QSlim-simplified mesh the spectra are computed on "
-            "(Sec. 3.3; Fig. 11 uses 2,000, Fig. 18 shows 1,000–3,000 barely matter). "
-            "Meshes with at most m vertices are used as they are. Cost grows as m³."
+            "(Sec. 3.3; Fig. 11 uses 2,000, Fig. 18 shows 1,000–3,000 barely matter), "
+            "at most: see proxy_tolerance. Meshes with at most m vertices are used as "
+            "they are. Cost grows as m³."
+        ),
+    )
+    proxy_tolerance: float = Field(
+        default=1.0,
+        ge=0.0,
+        le=100.0,
+        description=(
+            "m chosen by the mesh: the proxy has the fewest of 1,000, 1,500, …, "
+            "proxy_vertices vertices whose mean distance from the mesh's surface is at "
+            "most proxy_tolerance·ε (ε = epsilon_fraction of the diagonal, the finest "
+            "scale of the bank), else proxy_vertices; 0 = always proxy_vertices."
         ),
     )
     scales: list[float] = Field(
@@ -519,8 +539,42 @@ def final_log(summed: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
     return minmax_normalise(np.log(np.maximum(summed, 0.0) / top + floor))
 
 
-def simplified(vertices: NDArray[np.float64], faces: NDArray[np.int64], m: int) -> Proxy:
-    """The QEM proxy of the mesh in a canonical pose (centred, principal axes, unit scale).
+def proxy_ladder(p: Params) -> list[int]:
+    """The proxy sizes m tried for a mesh above ``p.proxy_vertices`` vertices, fewest
+    first (see ``Params.proxy_tolerance``)."""
+    top = int(p.proxy_vertices)
+    ladder = []
+    m = _PROXY_LADDER_FROM
+    while p.proxy_tolerance > 0 and m < top:
+        ladder.append(m)
+        m = int(round(m * _PROXY_LADDER_STEP))
+    return [*ladder, top]
+
+
+def proxy_fit(points: NDArray[np.float64], proxy: Proxy) -> float:
+    """Mean distance from ``points`` (sampled on the mesh) to the proxy's surface."""
+    surface = trimesh.Trimesh(proxy.vertices, proxy.faces, process=False)
+    return float(SurfaceDistance(surface)(points).mean())
+
+
+def fit_points(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray:
+    """The area-uniform points of the mesh that :func:`proxy_fit` measures from."""
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    return sample_surface(mesh, _PROXY_FIT_SAMPLES, seed=0)[0]
+
+
+def simplified(
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    p: Params,
+    progress: Progress = null_progress,
+) -> Proxy:
+    """The QEM proxy of the mesh in a canonical pose (centred, principal axes, unit
+    scale), with m chosen by the mesh (``Params.proxy_tolerance``).
+
+    The mesh is simplified once, to ``proxy_vertices``; the smaller sizes of the
+    ladder are that proxy simplified further (QEM of the proxy), so trying them
+    costs milliseconds rather than another pass over the full mesh.
 
     fast-simplification's collapse thresholds are absolute and its choices among
     near-equal collapse costs depend on round-off, so simplifying the mesh as given
@@ -528,7 +582,21 @@ def simplified(vertices: NDArray[np.float64], faces: NDArray[np.int64], m: int) 
     every later stage is invariant to all three. Nearest-point mapping uses the
     proxy's own vertex ids, so the frame never needs undoing.
     """
-    return build_proxy(_canonical(vertices), faces, m)
+    v = _canonical(vertices)
+    *smaller, top = proxy_ladder(p) if len(v) > p.proxy_vertices else [p.proxy_vertices]
+    progress(0.0, f"simplify to {top} vertices")
+    proxy = build_proxy(v, faces, top)
+    if smaller:
+        progress(0.8, "proxy fit")
+        points = fit_points(v, faces)
+        for m in smaller:
+            coarser = build_proxy(proxy.vertices, proxy.faces, m)
+            if proxy_fit(points, coarser) <= p.proxy_tolerance * p.epsilon_fraction:
+                nearest = cKDTree(coarser.vertices).query(v, workers=-1)[1]
+                proxy = Proxy(coarser.vertices, coarser.faces, nearest.astype(np.int64), False)
+                break
+    progress(1.0, f"proxy of {len(proxy.vertices)} vertices")
+    return proxy
 
 
 def _canonical(vertices: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -580,11 +648,30 @@ def compute(
     -----
     Readings of what the paper leaves open, and deviations:
 
-    - **Simplifier and m.** fast-simplification (QEM, like QSlim) to about
-      ``proxy_vertices`` = 2,000 vertices (Fig. 11; Fig. 10 and 18 show the simplifier
-      and m in 1,000–3,000 barely matter; Table I's ~23 s for ten decompositions on
-      a 2013 dual core fits m ≈ 2,000). A mesh with ≤ m vertices is its own proxy
-      and then gets no final smoothing (there are no patches to hide).
+    - **Simplifier and m (m chosen by the mesh).** fast-simplification (QEM, like
+      QSlim). The paper fixes no m: Fig. 11 shows 1,000 and 2,000, Fig. 10 and 18
+      that the simplifier and m in 1,000–3,000 barely matter, and Sec. 3.3 argues
+      that simplification "in an appropriate manner" keeps the shape's features
+      while the finest details are not salient; Table I's ~23 s for ten
+      decompositions on a 2013 dual core fits m ≈ 2,000. We simplify to
+      ``proxy_vertices`` = 2,000 and take the fewest of 1,000, 1,500, 2,000 vertices
+      (the smaller ones: that proxy simplified further) whose proxy lies within a
+      mean distance of ε = 0.2 % of the diagonal (the finest scale of the paper's
+      bank; ``proxy_tolerance`` = 1) of the mesh, measured from 10,000 area-uniform
+      points of the mesh to the proxy's surface (:func:`proxy_fit`); if none does,
+      2,000. Measured at 1,000 / 1,500 / 2,000: igea 0.35 / 0.30 / 0.29 ε,
+      rocker-arm 0.28 / 0.22 / 0.21, horse 0.31 / 0.26 / 0.25, bunny 0.38 / 0.31 /
+      0.30, nefertiti 0.30 / 0.27 / 0.27, beast 0.63 / 0.51 / 0.49, ogre 0.91 /
+      0.88 / 0.88: all seven take 1,000; built spheres with hundreds
+      of small bumps take 1,500 or 2,000 (tests). The cost is m³: igea (134K)
+      2.6 s against 8.1 s at 2,000 in the same run (see Speed). Fidelity:
+      human-fixation AUC over the 17 meshes of ``benchmarks/fidelity.py`` is 0.545
+      (median 0.553) with the chosen m, 0.556 (0.569) at m = 1,000 simplified
+      directly and 0.561 (0.558) at 2,000: within the spread between sizes;
+      but the maps themselves differ (see Known weakness below).
+      ``proxy_tolerance=0`` fixes m at ``proxy_vertices``. A mesh with ≤
+      ``proxy_vertices`` vertices is its own proxy and then gets no final
+      smoothing (there are no patches to hide).
     - **Symmetry of L.** After row normalisation (Eq. 3–4) W is not symmetric, so
       "L is symmetric" and "B orthogonal" cannot both hold literally. We use the
       symmetric I − D^{-1/2} W D^{-1/2}, similar to I − D^{-1} W: the same spectrum
@@ -686,7 +773,9 @@ def compute(
     correlates 0.90 (the test on S̃ passes), its log(S̃/max S̃ + 10⁻³) only 0.48
     (0.72 with a floor of 0.1): the low background of S̃, which follows the
     tessellation, is what the log spreads over most of the output range; the
-    salient regions themselves (snout, tail) are the same at m = 700–3,000. The
+    salient regions themselves (snout, tail) are the same at m = 700–3,000. So
+    choosing m changes the map: with m chosen by the mesh (1,000) against m fixed
+    at 2,000, Pearson 0.59 on rocker-arm, 0.45 on igea, 0.18 on the 1M igea. The
     pipeline-4 reading (matrix Eq. 9, full displacement) gave 0.18 after the log
     and 0.23 before it, and ten variants of it (m-independent floors on ε,
     replicate padding of the moving average, area-weighted smoothing, the
@@ -722,13 +811,19 @@ def compute(
       1.1–3.5× slower than one then), so the service gives each worker process's
       jobs cores ÷ workers threads.
 
-    Whole method (``benchmarks/spectral.py``, two BLAS threads, load 1.0–2.2),
-    elementwise / float64 / pipeline 4's matrix reading, at m = 2,000: rocker-arm
-    (10K) 5.04 / 8.08 / 3.75 s (the straightforward implementation: 18.28 s);
-    igea (134K) 5.72 / 9.48 / 4.27 s (spectra 5.01 s); 1M vertices 13.51 / 17.61
-    / 12.75 s, 1.19 GB peak (an earlier run: igea 5.53 s, 1M 16.16 s with its
-    spectra at 7.4 s, not reproduced). At m = 1,000: igea 1.84 s, 1M 13.94 s.
-    Above the 3-s target at 100K at m = 2,000: ten decompositions take ~0.5 s
+    Whole method (``benchmarks/spectral.py``, two BLAS threads; one session, the
+    machine ~1.4× slower than in the one before, where fixed m = 2,000 took igea
+    5.7 s): with m chosen by the mesh / m fixed at 2,000 in the same run, fresh
+    processes: rocker-arm (10K; m = 1,000 chosen) 3.11 / 7.86 s (the
+    straightforward implementation at the chosen m: 6.43 s); igea (134K; 1,000)
+    3.22 / 9.29 s, and 2.62 / 8.14 s best of three in one process (warm numba
+    caches, as in a service worker, whose warm-up job loads them: the cold proxy
+    fit costs ~0.3 s more); 1M vertices (1,000) 20.19 / 21.54 s, 1.34 GB peak (at
+    1M the simplification, 5.5 s, and the final smoothing, 300 iterations at m =
+    1,000 against 150 at 2,000, 10 s, dominate). Earlier, quieter runs at m = 2,000
+    fixed: igea 5.72 s, 1M 13.51 s; elementwise / float64 / pipeline 4's matrix
+    reading at m = 2,000, rocker-arm 5.04 / 8.08 / 3.75 s.
+    At m = 2,000 the 3-s target at 100K is out of reach: ten decompositions take ~0.5 s
     each (reduction ~0.2 s, divide and conquer ~0.15 s, back-transformation
     ~0.15 s), near what two cores give for these flops. Computing only
     the eigenvectors whose exp(R) differs from 1 does not pay: the error of
@@ -752,8 +847,7 @@ def _smoothed_scale_saliency(mesh: trimesh.Trimesh, p: Params, progress: Progres
     progress(0.0, "validate")
     surface = referenced_surface(mesh, "spectral")
     v, f = surface.vertices, surface.faces
-    progress(0.02, "simplify")
-    proxy = simplified(v, f, p.proxy_vertices)
+    proxy = simplified(v, f, p, scaled(progress, 0.02, 0.1))
     summed = proxy_saliency(proxy.vertices, proxy.faces, 1.0, p, scaled(progress, 0.1, 0.85))
     progress(0.85, "map to mesh")
     full = map_to_full(proxy, summed, f, smoothing_iterations(len(v), len(proxy.vertices), p))
@@ -873,7 +967,7 @@ def _reference_compute(mesh: trimesh.Trimesh, p: Params):
     """Algorithm 1 written out plainly: dense matrices, loops, brute-force nearest point."""
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int64)
-    proxy = simplified(v, f, p.proxy_vertices)
+    proxy = simplified(v, f, p)
     summed = _reference_proxy_saliency(proxy.vertices, proxy.faces, 1.0, p)
     if proxy.identity:
         full = summed

@@ -1,5 +1,6 @@
 """Spectral mesh saliency (Song, Liu, Martin, Rosin 2014): the paper's behaviour on built meshes."""
 
+import fast_simplification
 import numpy as np
 import pydantic
 import pytest
@@ -440,6 +441,17 @@ def test_the_proxy_size_is_chosen_by_the_mesh(shape, expected):
     assert abs(len(chosen.vertices) - expected) <= 0.05 * expected
     # Every full vertex maps to its nearest vertex of the chosen proxy.
     np.testing.assert_array_equal(chosen.nearest, cKDTree(chosen.vertices).query(v)[1])
+
+
+def test_a_mesh_below_proxy_vertices_takes_a_smaller_size_that_fits():
+    # Without the ladder a 1,500-vertex mesh would be its own proxy and cost (1.5)³ ×
+    # the 1,000-vertex proxy of a larger mesh.
+    ball = bumped_sphere(subdivisions=4)  # 2,562 vertices
+    ball = trimesh.Trimesh(*fast_simplification.simplify(ball.vertices, ball.faces, 0.4))
+    assert 1000 < len(ball.vertices) < 2000
+    chosen = simplified(ball.vertices, ball.faces, Params())
+    assert not chosen.identity and abs(len(chosen.vertices) - 1000) <= 50
+    assert simplified(ball.vertices, ball.faces, Params(proxy_tolerance=0)).identity
 
 
 # --- contract and odd input ------------------------------------------------------------

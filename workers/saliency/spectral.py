@@ -77,7 +77,7 @@ class Params(BaseModel):
             "m, the vertex count of the QSlim-simplified mesh the spectra are computed on "
             "(Sec. 3.3; Fig. 11 uses 2,000, Fig. 18 shows 1,000–3,000 barely matter), "
             "at most: see proxy_tolerance. Meshes with at most m vertices are used as "
-            "they are. Cost grows as m³."
+            "they are unless a smaller size fits. Cost grows as m³."
         ),
     )
     proxy_tolerance: float = Field(
@@ -572,9 +572,10 @@ def simplified(
     """The QEM proxy of the mesh in a canonical pose (centred, principal axes, unit
     scale), with m chosen by the mesh (``Params.proxy_tolerance``).
 
-    The mesh is simplified once, to ``proxy_vertices``; the smaller sizes of the
-    ladder are that proxy simplified further (QEM of the proxy), so trying them
-    costs milliseconds rather than another pass over the full mesh.
+    The mesh is simplified once, to ``proxy_vertices`` (a mesh with fewer vertices
+    is its own proxy); the smaller sizes of the ladder are that proxy simplified
+    further (QEM of the proxy), so trying them costs milliseconds rather than
+    another pass over the full mesh.
 
     fast-simplification's collapse thresholds are absolute and its choices among
     near-equal collapse costs depend on round-off, so simplifying the mesh as given
@@ -583,9 +584,10 @@ def simplified(
     proxy's own vertex ids, so the frame never needs undoing.
     """
     v = _canonical(vertices)
-    *smaller, top = proxy_ladder(p) if len(v) > p.proxy_vertices else [p.proxy_vertices]
+    *smaller, top = proxy_ladder(p)
+    smaller = [m for m in smaller if m < len(v)]
     progress(0.0, f"simplify to {top} vertices")
-    proxy = build_proxy(v, faces, top)
+    proxy = build_proxy(v, faces, top)  # the mesh itself if it has ≤ top vertices
     if smaller:
         progress(0.8, "proxy fit")
         points = fit_points(v, faces)
@@ -670,8 +672,10 @@ def compute(
       directly and 0.561 (0.558) at 2,000: within the spread between sizes;
       but the maps themselves differ (see Known weakness below).
       ``proxy_tolerance=0`` fixes m at ``proxy_vertices``. A mesh with ≤
-      ``proxy_vertices`` vertices is its own proxy and then gets no final
-      smoothing (there are no patches to hide).
+      ``proxy_vertices`` vertices is its own proxy unless a smaller size of the
+      ladder fits it (so a 1,900-vertex mesh does not cost 8× a 2,100-vertex one;
+      at ≤ 1,000 vertices it always is), and then gets no final smoothing (there
+      are no patches to hide).
     - **Symmetry of L.** After row normalisation (Eq. 3–4) W is not symmetric, so
       "L is symmetric" and "B orthogonal" cannot both hold literally. We use the
       symmetric I − D^{-1/2} W D^{-1/2}, similar to I − D^{-1} W: the same spectrum

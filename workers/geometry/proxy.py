@@ -83,8 +83,13 @@ def build_proxy(vertices: ArrayLike, faces: ArrayLike, max_vertices: int) -> Pro
     if not used.all():
         remap = np.cumsum(used) - 1
         pv, pf = pv[used], remap[pf]
-    nearest = cKDTree(pv).query(v, workers=-1)[1].astype(np.int64)
-    return Proxy(pv, pf, nearest, identity=False)
+    return Proxy(pv, pf, nearest_vertices(pv, v), identity=False)
+
+
+def nearest_vertices(proxy_vertices: ArrayLike, vertices: ArrayLike) -> NDArray[np.int64]:
+    """For each of ``vertices``, the index of its nearest proxy vertex (k-d tree)."""
+    tree = cKDTree(np.asarray(proxy_vertices, dtype=np.float64))
+    return tree.query(np.asarray(vertices, dtype=np.float64), workers=-1)[1].astype(np.int64)
 
 
 def build_clustered_proxy(vertices: ArrayLike, faces: ArrayLike, max_vertices: int) -> Proxy:
@@ -222,4 +227,11 @@ def map_to_full(
     return laplacian_smooth(mapped, adjacency, smoothing_iterations)
 
 
-__all__ = ["Proxy", "build_clustered_proxy", "build_proxy", "laplacian_smooth", "map_to_full"]
+__all__ = [
+    "Proxy",
+    "build_clustered_proxy",
+    "build_proxy",
+    "laplacian_smooth",
+    "map_to_full",
+    "nearest_vertices",
+]

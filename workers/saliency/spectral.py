@@ -28,7 +28,6 @@ import scipy.linalg.lapack
 import trimesh
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator
-from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 from workers.config import job_threads
@@ -41,7 +40,7 @@ from workers.geometry.laplacian import (
 )
 from workers.geometry.measures import bounding_box_diagonal
 from workers.geometry.normalisation import minmax_normalise
-from workers.geometry.proxy import Proxy, build_proxy, map_to_full
+from workers.geometry.proxy import Proxy, build_proxy, map_to_full, nearest_vertices
 from workers.metrics.distance import SurfaceDistance, sample_surface
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import Method, referenced_surface, register
@@ -540,8 +539,9 @@ def final_log(summed: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
 
 
 def proxy_ladder(p: Params) -> list[int]:
-    """The proxy sizes m tried for a mesh above ``p.proxy_vertices`` vertices, fewest
-    first (see ``Params.proxy_tolerance``)."""
+    """The proxy sizes m that may be tried, fewest first, ending with
+    ``p.proxy_vertices`` (see ``Params.proxy_tolerance``); :func:`simplified` tries
+    those below the mesh's vertex count."""
     top = int(p.proxy_vertices)
     ladder = []
     m = _PROXY_LADDER_FROM
@@ -594,8 +594,8 @@ def simplified(
         for m in smaller:
             coarser = build_proxy(proxy.vertices, proxy.faces, m)
             if proxy_fit(points, coarser) <= p.proxy_tolerance * p.epsilon_fraction:
-                nearest = cKDTree(coarser.vertices).query(v, workers=-1)[1]
-                proxy = Proxy(coarser.vertices, coarser.faces, nearest.astype(np.int64), False)
+                nearest = nearest_vertices(coarser.vertices, v)
+                proxy = Proxy(coarser.vertices, coarser.faces, nearest, identity=False)
                 break
     progress(1.0, f"proxy of {len(proxy.vertices)} vertices")
     return proxy

@@ -437,6 +437,8 @@ def test_the_proxy_size_is_chosen_by_the_mesh(shape, expected):
     assert fits == sorted(fits, reverse=True)  # more vertices follow the surface closer
     first_fit = next((m for m, f in zip(sizes, fits, strict=True) if f <= eps), sizes[-1])
     assert first_fit == expected
+    if shape == "fine detail":
+        assert fits[-1] > eps  # none fits: the fallback, not the 2,000-vertex fit
     chosen = simplified(mesh.vertices, mesh.faces, p)
     assert abs(len(chosen.vertices) - expected) <= 0.05 * expected
     # Every full vertex maps to its nearest vertex of the chosen proxy.

@@ -13,11 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import fast_simplification
+import numba as nb
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from workers.config import job_threads
 from workers.geometry.connectivity import referenced_vertices, vertex_adjacency
 
 
@@ -178,6 +180,27 @@ def build_clustered_proxy(vertices: ArrayLike, faces: ArrayLike, max_vertices: i
     return Proxy(pv, pf, labels.astype(np.int64), identity=False)
 
 
+@nb.njit(cache=True, parallel=True)
+def _umbrella_steps(x, indptr, indices, data, inv_degree, step, iterations, n_threads):
+    """``iterations`` steps x ← x + step·(D⁻¹A x − x) on the CSR matrix A, its rows
+    split into ``n_threads`` chunks; rows with ``inv_degree`` 0 keep their value."""
+    n = x.shape[0]
+    cur = x.copy()
+    nxt = np.empty_like(x)
+    for _ in range(iterations):
+        for t in nb.prange(n_threads):
+            for i in range((n * t) // n_threads, (n * (t + 1)) // n_threads):
+                if inv_degree[i] == 0.0:
+                    nxt[i] = cur[i]
+                    continue
+                s = 0.0
+                for j in range(indptr[i], indptr[i + 1]):
+                    s += data[j] * cur[indices[j]]
+                nxt[i] = cur[i] + step * (inv_degree[i] * s - cur[i])
+        cur, nxt = nxt, cur
+    return cur
+
+
 def laplacian_smooth(
     values: ArrayLike, adjacency: sp.csr_matrix, iterations: int, step: float = 0.5
 ) -> NDArray[np.float64]:
@@ -191,15 +214,25 @@ def laplacian_smooth(
     ----------
     .. [1] Song et al. 2014, Sec. 3.3 and Fig. 11 ("several iterations of simple
        Laplacian smoothing" of the mapped saliency).
+
+    Notes
+    -----
+    The iterations run in one numba kernel over the job's threads
+    (``SALIENCE_THREADS``), which matters at the 150–300 iterations spectral
+    saliency runs at 1M vertices. Per iteration on the 1M-vertex igea (2-core
+    machine, 100 iterations, four interleaved rounds): 27–34 ms as the scipy
+    product plus masking it replaces, 18–26 ms here with two threads (one thread:
+    as fast as scipy).
     """
-    x = np.asarray(values, dtype=np.float64).copy()
-    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    x = np.ascontiguousarray(values, dtype=np.float64)
+    a = sp.csr_matrix(adjacency, dtype=np.float64)
+    degree = np.asarray(a.sum(axis=1)).ravel()
     inv = np.divide(1.0, degree, out=np.zeros_like(degree), where=degree > 0)
-    mean_op = sp.diags(inv) @ adjacency
-    has = degree > 0
-    for _ in range(int(iterations)):
-        x[has] += step * ((mean_op @ x)[has] - x[has])
-    return x
+    if iterations <= 0:
+        return x.copy()
+    threads = max(1, min(job_threads(), nb.get_num_threads()))
+    return _umbrella_steps(x, a.indptr, a.indices, a.data, inv, float(step), int(iterations),
+                           threads)  # fmt: skip
 
 
 def map_to_full(

@@ -1,5 +1,7 @@
 """The simplified proxy and the map back to the full mesh (Song et al. 2014, Sec. 3.3)."""
 
+import os
+
 import numpy as np
 import trimesh
 
@@ -59,3 +61,25 @@ def test_laplacian_smoothing_preserves_constants_and_shrinks_a_spike():
     assert out[0] < 0.5 and out[adjacency[0].indices].min() > 0
     # mass moves to neighbours but is not created
     assert 0.5 < out.sum() < 1.5
+
+
+def test_laplacian_smoothing_splits_rows_between_threads_and_survives_fork(monkeypatch):
+    # Job runners fork a child per job; the smoothing must work in a child forked
+    # after the parent ran it (numba's OpenMP parallel loops would kill the child).
+    m = trimesh.creation.icosphere(subdivisions=5)  # 10,242 vertices: 1 thread
+    big = trimesh.creation.icosphere(subdivisions=6)  # 40,962 vertices: 2 threads
+    x = np.random.default_rng(0).random(len(big.vertices))
+    adjacency = vertex_adjacency(big.faces, len(big.vertices))
+    monkeypatch.setenv("SALIENCE_THREADS", "1")
+    one = laplacian_smooth(x, adjacency, 20)
+    monkeypatch.setenv("SALIENCE_THREADS", "2")
+    two = laplacian_smooth(x, adjacency, 20)
+    np.testing.assert_array_equal(one, two)  # rows are independent within a step
+    small = laplacian_smooth(np.ones(len(m.vertices)), vertex_adjacency(m.faces), 3)
+    np.testing.assert_allclose(small, 1.0)
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 only if it smooths to the same values
+        again = laplacian_smooth(x, adjacency, 20)
+        os._exit(0 if np.array_equal(again, two) else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0

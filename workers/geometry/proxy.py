@@ -10,6 +10,8 @@ the same for large meshes. This module is that one implementation.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import fast_simplification
@@ -180,25 +182,18 @@ def build_clustered_proxy(vertices: ArrayLike, faces: ArrayLike, max_vertices: i
     return Proxy(pv, pf, labels.astype(np.int64), identity=False)
 
 
-@nb.njit(cache=True, parallel=True)
-def _umbrella_steps(x, indptr, indices, data, inv_degree, step, iterations, n_threads):
-    """``iterations`` steps x ← x + step·(D⁻¹A x − x) on the CSR matrix A, its rows
-    split into ``n_threads`` chunks; rows with ``inv_degree`` 0 keep their value."""
-    n = x.shape[0]
-    cur = x.copy()
-    nxt = np.empty_like(x)
-    for _ in range(iterations):
-        for t in nb.prange(n_threads):
-            for i in range((n * t) // n_threads, (n * (t + 1)) // n_threads):
-                if inv_degree[i] == 0.0:
-                    nxt[i] = cur[i]
-                    continue
-                s = 0.0
-                for j in range(indptr[i], indptr[i + 1]):
-                    s += data[j] * cur[indices[j]]
-                nxt[i] = cur[i] + step * (inv_degree[i] * s - cur[i])
-        cur, nxt = nxt, cur
-    return cur
+@nb.njit(cache=True, nogil=True)
+def _umbrella_rows(cur, nxt, indptr, indices, data, inv_degree, step, lo, hi):
+    """Rows lo … hi − 1 of one step nxt = cur + step·(D⁻¹A cur − cur) on the CSR
+    matrix A; rows with ``inv_degree`` 0 keep their value."""
+    for i in range(lo, hi):
+        if inv_degree[i] == 0.0:
+            nxt[i] = cur[i]
+            continue
+        s = 0.0
+        for j in range(indptr[i], indptr[i + 1]):
+            s += data[j] * cur[indices[j]]
+        nxt[i] = cur[i] + step * (inv_degree[i] * s - cur[i])
 
 
 def laplacian_smooth(
@@ -217,22 +212,37 @@ def laplacian_smooth(
 
     Notes
     -----
-    The iterations run in one numba kernel over the job's threads
-    (``SALIENCE_THREADS``), which matters at the 150–300 iterations spectral
-    saliency runs at 1M vertices. Per iteration on the 1M-vertex igea (2-core
-    machine, 100 iterations, four interleaved rounds): 27–34 ms as the scipy
-    product plus masking it replaces, 18–26 ms here with two threads (one thread:
-    as fast as scipy).
+    The rows of each iteration are split between the job's threads
+    (``SALIENCE_THREADS``; a nogil numba kernel per range, as the engine runs its
+    partitions: numba's own parallel loops use GNU OpenMP here, which kills a
+    process forked after its first use, and job runners fork), which matters at
+    the 150–300 iterations spectral saliency runs at 1M vertices. Per iteration on
+    the 1M-vertex igea (2-core machine, 100 iterations, four interleaved rounds):
+    30–38 ms as the scipy product plus masking it replaces, 23–26 ms with two
+    threads (one thread: as fast as scipy).
     """
-    x = np.ascontiguousarray(values, dtype=np.float64)
+    x = np.array(values, dtype=np.float64)
+    if iterations <= 0:
+        return x
     a = sp.csr_matrix(adjacency, dtype=np.float64)
     degree = np.asarray(a.sum(axis=1)).ravel()
     inv = np.divide(1.0, degree, out=np.zeros_like(degree), where=degree > 0)
-    if iterations <= 0:
-        return x.copy()
-    threads = max(1, min(job_threads(), nb.get_num_threads()))
-    return _umbrella_steps(x, a.indptr, a.indices, a.data, inv, float(step), int(iterations),
-                           threads)  # fmt: skip
+    threads = max(1, min(job_threads(), len(x) // 10_000))
+    bounds = [len(x) * t // threads for t in range(threads + 1)]
+    cur, nxt = x, np.empty_like(x)
+
+    def rows(t):
+        _umbrella_rows(cur, nxt, a.indptr, a.indices, a.data, inv, float(step),
+                       bounds[t], bounds[t + 1])  # fmt: skip
+
+    with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
+        for _ in range(int(iterations)):
+            if pool is None:
+                rows(0)
+            else:
+                list(pool.map(rows, range(threads)))
+            cur, nxt = nxt, cur
+    return cur
 
 
 def map_to_full(

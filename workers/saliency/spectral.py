@@ -820,13 +820,13 @@ def compute(
     5.7 s): with m chosen by the mesh / m fixed at 2,000 in the same run, fresh
     processes: rocker-arm (10K; m = 1,000 chosen) 3.11 / 7.86 s (the
     straightforward implementation at the chosen m: 6.43 s); igea (134K; 1,000)
-    3.22–3.35 / 9.29–9.50 s, and 2.62 / 8.14 s best of three in one process (warm
+    3.22–3.35 / 9.29–9.76 s, and 2.62 / 8.14 s best of three in one process (warm
     numba caches, as in a service worker, whose warm-up job loads them: the cold
-    proxy fit costs ~0.3 s more); 1M vertices (1,000) 19.64 / 17.86 s, 1.32 GB peak.
-    At 1M the chosen m saves the spectra (2.1 against 6.7 s) but doubles the final
-    smoothing (300 iterations against 150, ∝ n/m: 8.7 against 4.9 s, with
-    :func:`~workers.geometry.proxy.laplacian_smooth` on two threads), and the
-    simplification (5.5 s) dominates either way. Earlier, quieter runs at m = 2,000
+    proxy fit costs ~0.3 s more); 1M vertices (1,000) 16.57 / 16.90 s, 1.32 GB peak
+    (another run: 19.64 / 17.86 s). At 1M the chosen m saves the spectra (1.8
+    against 6.7 s) but doubles the final smoothing (300 iterations against 150, ∝
+    n/m: 7.9 against 5.1 s, with :func:`~workers.geometry.proxy.laplacian_smooth`
+    on two threads), and the simplification (4.4–5.5 s) weighs as much. Earlier, quieter runs at m = 2,000
     fixed: igea 5.72 s, 1M 13.51 s; elementwise / float64 / pipeline 4's matrix
     reading at m = 2,000, rocker-arm 5.04 / 8.08 / 3.75 s.
     At m = 2,000 the 3-s target at 100K is out of reach: ten decompositions take ~0.5 s

@@ -227,6 +227,7 @@ def laplacian_smooth(
     a = sp.csr_matrix(adjacency, dtype=np.float64)
     degree = np.asarray(a.sum(axis=1)).ravel()
     inv = np.divide(1.0, degree, out=np.zeros_like(degree), where=degree > 0)
+    # Ranges of at least 10,000 rows: small meshes (the common case) stay on one thread.
     threads = max(1, min(job_threads(), len(x) // 10_000))
     bounds = [len(x) * t // threads for t in range(threads + 1)]
     cur, nxt = x, np.empty_like(x)

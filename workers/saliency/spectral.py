@@ -826,9 +826,9 @@ def compute(
     (another run: 19.64 / 17.86 s). At 1M the chosen m saves the spectra (1.8
     against 6.7 s) but doubles the final smoothing (300 iterations against 150, ∝
     n/m: 7.9 against 5.1 s, with :func:`~workers.geometry.proxy.laplacian_smooth`
-    on two threads), and the simplification (4.4–5.5 s) weighs as much. Earlier, quieter runs at m = 2,000
-    fixed: igea 5.72 s, 1M 13.51 s; elementwise / float64 / pipeline 4's matrix
-    reading at m = 2,000, rocker-arm 5.04 / 8.08 / 3.75 s.
+    on two threads), and the simplification (4.4–5.5 s) weighs as much. Earlier,
+    quieter runs at m = 2,000 fixed: igea 5.72 s, 1M 13.51 s; elementwise / float64
+    / pipeline 4's matrix reading at m = 2,000, rocker-arm 5.04 / 8.08 / 3.75 s.
     At m = 2,000 the 3-s target at 100K is out of reach: ten decompositions take ~0.5 s
     each (reduction ~0.2 s, divide and conquer ~0.15 s, back-transformation
     ~0.15 s), near what two cores give for these flops. Computing only

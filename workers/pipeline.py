@@ -190,10 +190,13 @@ def warm_up() -> None:
     Worker processes fork a child per job; a child inherits what its parent has
     already imported and initialised, and pays again for everything else on every
     job: lazy imports, and the simplifier's numba kernels (~1 s to load from numba's
-    on-disk cache, ~40 s to compile on a machine that has never run them).
+    on-disk cache, ~40 s to compile on a machine that has never run them) and the
+    proxy smoothing's.
     """
     import tempfile
 
+    from workers.geometry.connectivity import vertex_adjacency
+    from workers.geometry.proxy import laplacian_smooth
     from workers.spec import resolve_spec
 
     mesh = trimesh.creation.icosphere(subdivisions=3)
@@ -201,6 +204,10 @@ def warm_up() -> None:
         path = Path(tmp) / "warm.ply"
         mesh.export(path)
         run_pipeline(path, "ply", resolve_spec({"lods": [0.5]}), Path(tmp) / "out")
+    # The smoothing kernel of the proxy-mapped methods (spectral, local_global,
+    # global_rarity), ~0.2–0.3 s to load per process; one thread on a small mesh, so
+    # no thread outlives the call into a fork.
+    laplacian_smooth(np.zeros(len(mesh.vertices)), vertex_adjacency(mesh.faces), 1)
 
 
 def write_thumbnails(mesh, saliency: np.ndarray, spec: ResolvedSpec, out: Path) -> dict:

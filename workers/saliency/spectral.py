@@ -573,9 +573,9 @@ def simplified(
     scale), with m chosen by the mesh (``Params.proxy_tolerance``).
 
     The mesh is simplified once, to ``proxy_vertices`` (a mesh with fewer vertices
-    is its own proxy); the smaller sizes of the ladder are that proxy simplified
-    further (QEM of the proxy), so trying them costs milliseconds rather than
-    another pass over the full mesh.
+    is its own largest candidate); the smaller sizes of the ladder, those below the
+    mesh's vertex count, are that candidate simplified further (QEM of the proxy),
+    so trying them costs milliseconds rather than another pass over the full mesh.
 
     fast-simplification's collapse thresholds are absolute and its choices among
     near-equal collapse costs depend on round-off, so simplifying the mesh as given
@@ -586,7 +586,8 @@ def simplified(
     v = _canonical(vertices)
     *smaller, top = proxy_ladder(p)
     smaller = [m for m in smaller if m < len(v)]
-    progress(0.0, f"simplify to {top} vertices")
+    if len(v) > top:
+        progress(0.0, f"simplify to {top} vertices")
     proxy = build_proxy(v, faces, top)  # the mesh itself if it has ≤ top vertices
     if smaller:
         progress(0.8, "proxy fit")

@@ -445,6 +445,18 @@ def test_the_proxy_size_is_chosen_by_the_mesh(shape, expected):
     np.testing.assert_array_equal(chosen.nearest, cKDTree(chosen.vertices).query(v)[1])
 
 
+def test_the_chosen_size_does_not_depend_on_scale_position_or_orientation():
+    mesh = pimpled_sphere(500, 0.1, 0.035)  # takes 1,500 (above)
+    base = simplified(mesh.vertices, mesh.faces, Params())
+    rot = trimesh.transformations.random_rotation_matrix(np.random.default_rng(5).random(3))
+    for matrix in (trimesh.transformations.scale_matrix(0.01),
+                   trimesh.transformations.translation_matrix([40.0, -7.0, 3.0]), rot):  # fmt: skip
+        moved = mesh.copy()
+        moved.apply_transform(matrix)
+        proxy = simplified(moved.vertices, moved.faces, Params())
+        assert len(proxy.vertices) == len(base.vertices)
+
+
 def test_a_mesh_below_proxy_vertices_takes_a_smaller_size_that_fits():
     # Without the ladder a 1,500-vertex mesh would be its own proxy and cost (1.5)³ ×
     # the 1,000-vertex proxy of a larger mesh.

@@ -288,8 +288,7 @@ def build_lods(
     passed in: ``preserve`` then locks them (and Eq. 10's rings) instead of picking
     local maxima of the map.
     """
-    from scipy.spatial import cKDTree
-
+    from workers.geometry.proxy import nearest_vertices
     from workers.metrics import error_report
     from workers.metrics.image import ImageError, comparison_views
     from workers.render import Renderer
@@ -331,7 +330,7 @@ def build_lods(
             mesh, carried = transfer_attributes(input_mesh, surface.to_surface, level)
             # Every method's map follows its vertices' lineage; the driving map is the
             # one the simplifier carried through its collapses.
-            to_level = cKDTree(level.vertices).query(mesh.vertices)[1]
+            to_level = nearest_vertices(level.vertices, mesh.vertices)
             maps = {name: values[level.source][to_level] for name, values in on_surface.items()}
             maps[chosen.saliency] = np.clip(carried, 0.0, 1.0)
             path = out / f"lod{i}.glb"

@@ -177,7 +177,7 @@ def build_clustered_proxy(vertices: ArrayLike, faces: ArrayLike, max_vertices: i
         orphan = ~used[labels]
         labels = remap[np.where(orphan, ref[0], labels)]
         if orphan.any():
-            labels[orphan] = cKDTree(pv[ref]).query(v[orphan])[1]
+            labels[orphan] = nearest_vertices(pv[ref], v[orphan])
         pv, pf = pv[ref], remap[pf]
     return Proxy(pv, pf, labels.astype(np.int64), identity=False)
 

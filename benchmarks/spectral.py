@@ -4,9 +4,9 @@ Each run is a fresh subprocess (peak RSS per run: ``ru_maxrss`` of the whole pro
 "Δ RSS" its rise during ``compute``). Stage times come from the method's own
 ``progress`` reports (the time from one stage's first report to the next stage's):
 simplify (fast-simplification QEM to ``--proxy`` vertices), proxy fit (the smaller
-proxy sizes and the distance check that chooses m), smoothing bank (Eq. 10–11, 17), spectra (ten
-eigendecompositions and Eq. 6–9), map (k-d tree, Laplacian smoothing on the full
-mesh), log. The paths timed, all the same equations:
+proxy sizes and the distance check that chooses m), smoothing bank (Eq. 10–11, 17),
+spectra (ten eigendecompositions and Eq. 6–9), map (k-d tree, Laplacian smoothing on
+the full mesh), log. The paths timed, all the same equations:
 
 - ``new``: the defaults (m chosen by the mesh, up to ``--proxy``: the fewest of
   1,000 / 1,500 / 2,000 vertices whose proxy keeps within ε of the surface; float32
@@ -156,6 +156,7 @@ def main() -> None:
 
     run("--prepare", *a.only)
     from workers.config import job_threads
+    from workers.saliency.spectral import Params, proxy_ladder
 
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start; "
           f"best of {a.repeats} run(s); BLAS threads (SALIENCE_THREADS): {job_threads()}")
@@ -164,8 +165,8 @@ def main() -> None:
         for name in a.only:
             for proxy in a.proxy:
                 kinds = ["new"] if a.no_previous else ["new", "fixed m", "f64", "v4"]
-                if proxy <= 1000:  # no smaller size to choose: 'fixed m' is 'new'
-                    kinds = [k for k in kinds if k != "fixed m"]
+                if len(proxy_ladder(Params(proxy_vertices=proxy))) == 1:
+                    kinds = [k for k in kinds if k != "fixed m"]  # no smaller size: 'new'
                 if not a.no_reference and name == "rocker-arm" and proxy == a.proxy[0]:
                     kinds.append("reference")
                 maps = {}

@@ -10,7 +10,7 @@ the full mesh), log. The paths timed, all the same equations:
 
 - ``new``: the defaults (m chosen by the mesh, up to ``--proxy``: the fewest of
   1,000 / 1,500 / 2,000 vertices whose proxy keeps within ε of the surface; float32
-  decompositions above 1,000 proxy vertices; see ``compute``'s Notes);
+  decompositions from 1,000 proxy vertices on; see ``compute``'s Notes);
 - ``fixed m``: the same with m fixed at ``--proxy`` (``proxy_tolerance=0``), the
   previous version's proxy;
 - ``f64``: the same in float64, ``Params(precision="float64")``;

@@ -160,7 +160,8 @@ def test_float32_maps_match_float64_on_a_2000_vertex_proxy():
     proxy = build_proxy(mesh.vertices, mesh.faces, 2000)
     assert 1900 < len(proxy.vertices) < 2100
     assert decomposition_precision(len(proxy.vertices), Params()) == "float32"
-    assert decomposition_precision(1000, Params()) == "float64"
+    assert decomposition_precision(1000, Params()) == "float32"  # the ladder's smallest
+    assert decomposition_precision(999, Params()) == "float64"
     assert decomposition_precision(4000, Params(precision="float64")) == "float64"
     double = compute(mesh, Params(precision="float64", proxy_tolerance=0))
     single = compute(mesh, Params(precision="float32", proxy_tolerance=0))
@@ -173,9 +174,13 @@ def test_concurrent_decompositions_and_blas_threads_give_the_same_map(small_crea
     one = compute(small_creature, Params(proxy_vertices=400))
     both = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=2))
     np.testing.assert_array_equal(both, one)
-    # Two BLAS threads sum in another order: the same map up to round-off.
     monkeypatch.setenv("SALIENCE_THREADS", "2")
-    threaded = compute(small_creature, Params(proxy_vertices=400))
+    # By default two threads run two single-threaded decompositions at once: the
+    # arithmetic of one thread.
+    np.testing.assert_array_equal(compute(small_creature, Params(proxy_vertices=400)), one)
+    # One decomposition on two BLAS threads sums in another order: the same map up to
+    # round-off.
+    threaded = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=1))
     np.testing.assert_allclose(threaded, one, rtol=0, atol=1e-6)
 
 

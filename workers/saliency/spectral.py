@@ -33,6 +33,7 @@ from threadpoolctl import threadpool_limits
 from workers.config import job_threads
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
 from workers.geometry.curvature import vertex_normals
+from workers.geometry.eigen import symmetric_eigh
 from workers.geometry.laplacian import (
     gaussian_smooth_points,
     mean_ring_distance,
@@ -52,7 +53,7 @@ from workers.saliency import Method, referenced_surface, register
 # the first non-null |λ| there is ~1e-3.
 _NULL_TOL = {"float64": 1e-9, "float32": 2e-5}
 # precision='auto' decomposes in float32 from this many proxy vertices on.
-_AUTO_FLOAT32_FROM = 1001
+_AUTO_FLOAT32_FROM = 1000
 # Edge lengths are clamped to this fraction of the diagonal (zero-length edges).
 _MIN_EDGE = 1e-9
 # m chosen by the mesh: the proxy sizes tried, from the low end of the paper's
@@ -180,7 +181,7 @@ class Params(BaseModel):
         description=(
             "Arithmetic of the eigendecompositions: float32 is about twice as fast "
             "(half the memory traffic) with |λ| errors ~1e-6; 'auto' = float32 for "
-            "proxies above 1,000 vertices, float64 below (see Notes)."
+            "proxies of 1,000 vertices and more, float64 below (see Notes)."
         ),
     )
     eigensolver: str = Field(
@@ -195,13 +196,14 @@ class Params(BaseModel):
         ),
     )
     parallel_spectra: int = Field(
-        default=1,
+        default=0,
         ge=0,
         le=16,
         description=(
             "How many of the ten decompositions run at once in threads, sharing the "
-            "job's SALIENCE_THREADS as BLAS threads; 0 = one per thread. 1 (one "
-            "decomposition with all threads) measured fastest on the 2-core machine "
+            "job's SALIENCE_THREADS as BLAS threads; 0 = auto: one per thread, each "
+            "single-threaded, where the decomposition releases the GIL (syevd: the "
+            "elementwise product, or eigensolver='full'), else one with all threads "
             "(see Notes)."
         ),
     )
@@ -307,10 +309,10 @@ def spectral_filter(
     tol = _null_tolerance(lap)
     m = len(lap)
     if solver == "full" or m < 3:
-        lam, basis = scipy.linalg.eigh(lap, overwrite_a=True, check_finite=False, driver="evd")
+        lam, rows = symmetric_eigh(lap)  # rows: Bᵀ
         g = spectral_weights(lam, taps, tol)
-        b = basis.astype(np.float64, copy=False)
-        return b @ (g * (b.T @ rhs))
+        bt = rows.astype(np.float64, copy=False)
+        return bt.T @ (g * (bt @ rhs))
     sytrd, ormqr = scipy.linalg.lapack.get_lapack_funcs(("sytrd", "ormqr"), (lap,))
     # Eq. 5 in two steps: L = Q T Qᵀ (Householder; lower storage, so Q = diag(1, Q′)
     # with Q′ the QR-form product of the reflectors below the subdiagonal) ...
@@ -353,10 +355,10 @@ def spectral_diagonal(lap: NDArray, taps: int) -> NDArray[np.float64]:
     back-transformation is needed here: every entry of B enters).
     """
     tol = _null_tolerance(lap)
-    lam, basis = scipy.linalg.eigh(lap, overwrite_a=True, check_finite=False, driver="evd")
+    lam, rows = symmetric_eigh(lap)  # Eq. 5; rows: Bᵀ, so Σ_f c_f B_if² = (c ⋅ rows²)_i
     g = spectral_weights(lam, taps, tol)  # Eq. 6–8
     c = (g - 1.0) * (1.0 - lam.astype(np.float64))
-    return np.square(basis) @ c.astype(basis.dtype)
+    return c.astype(rows.dtype) @ np.square(rows)
 
 
 def spectral_saliency(
@@ -499,11 +501,14 @@ def proxy_saliency(
         )
 
     budget = job_threads()
-    workers = p.parallel_spectra or budget
+    # scipy's sytrd / stevd / ormqr (the matrix product's tridiagonal path) hold the
+    # GIL, so concurrent threads would only take turns.
+    releases_gil = p.eq9_product == "elementwise" or p.eigensolver == "full"
+    workers = p.parallel_spectra or (budget if releases_gil else 1)
     done: dict[bytes, NDArray[np.float64]] = {}
     progress(0.0, f"spectrum 0/{len(unique)}")
-    # The job's threads shared out: `workers` concurrent decompositions (LAPACK
-    # releases the GIL), each with the rest as BLAS threads; see Notes of compute.
+    # The job's threads shared out: `workers` concurrent decompositions, each with
+    # the rest as BLAS threads; see Notes of compute.
     blas = max(1, budget // workers)
     with threadpool_limits(limits=blas, user_api="blas"), ThreadPoolExecutor(workers) as pool:
         for idx, (key, s) in enumerate(
@@ -793,7 +798,7 @@ def compute(
     smoothing left unchanged share one decomposition; one mapping of the summed map
     instead of five. What remains is ten dense symmetric eigenproblems (O(m³)):
 
-    - **float32** (``precision``; 'auto' = float32 for proxies of more than 1,000
+    - **float32** (``precision``; 'auto' = float32 for proxies of 1,000 or more
       vertices): half the memory traffic of the (memory-bound) reduction. |λ|
       errors ≤ 2e-6 at m = 2,000 (the first non-null |λ| is ~1e-3), so the null
       and degenerate-cluster tolerance is 2e-5 instead of 1e-9 (a float32 null
@@ -807,14 +812,22 @@ def compute(
       tridiagonal, reflectors applied to two vectors. The elementwise reading needs
       all of B (syevd's back-transformation, 2m³ flops): at m = 2,000 it costs
       ~0.5 s per decomposition against ~0.35 s.
-    - **BLAS threads.** One decomposition at a time, with the job's
-      ``SALIENCE_THREADS`` as BLAS threads. On the quiet 2-core machine two
-      threads took igea (m = 2,000, matrix reading) from 6.3–6.8 s to 5.2–5.7 s;
-      two concurrent single-threaded decompositions (``parallel_spectra=2``) were
-      no faster (6.4–6.8 s): the reduction is bound by memory bandwidth. Under load
-      OpenBLAS threads spin while the other core is busy (two threads measured
-      1.1–3.5× slower than one then), so the service gives each worker process's
-      jobs cores ÷ workers threads.
+    - **Two decompositions at once** (``parallel_spectra``). scipy.linalg.eigh holds
+      the GIL for its whole LAPACK call, so threads only took turns (measured:
+      two threads of it no faster than one) and OpenBLAS's own threads were the
+      only parallelism; they scale poorly on the reduction. The elementwise
+      reading therefore calls syevd through
+      :func:`~workers.geometry.eigen.symmetric_eigh` (the same LAPACK routine,
+      called through ctypes, which releases the GIL): by default one
+      decomposition per job thread, each single-threaded. Ten float32
+      decompositions of igea's proxy, same run: m = 1,002, 1.36–1.48 s with
+      scipy and two BLAS threads against 0.91–1.01 s; m = 2,002, 8.3–8.8 s
+      against 6.3 s. Same values bit for bit as one thread (the test). The
+      matrix reading's sytrd / stevd / ormqr are scipy's, so it runs one
+      decomposition with all the job's threads. Under load OpenBLAS threads spin
+      while the other core is busy (two threads measured 1.1–3.5× slower than
+      one then), so the service gives each worker process's jobs cores ÷ workers
+      threads.
 
     Whole method (``benchmarks/spectral.py``, two BLAS threads; in one session whose
     machine ran ~1.4× slower than in the one before, where fixed m = 2,000 took igea

@@ -7,6 +7,7 @@ from scipy.spatial.distance import cdist
 
 from workers.geometry import (
     bounding_box_diagonal,
+    face_areas,
     gaussian_weighted_averages,
     gaussian_weighted_averages_grid,
     grid_nodes,
@@ -125,3 +126,11 @@ def test_measures():
     assert mean_edge_length(v, [[0, 1, 2]]) == pytest.approx((2 + np.sqrt(2)) / 3)
     assert mean_edge_length(v, [[0, 1, 2], [1, 3, 2]]) == pytest.approx((4 + np.sqrt(2)) / 5)
     assert bounding_box_diagonal(np.zeros((0, 3))) == 0.0
+    # Face areas: the unit right triangle, a 3-4-5 triangle off the axes, trimesh's.
+    tilted = np.array([[1, 1, 1], [1, 4, 1], [1, 1, 5]], float)
+    np.testing.assert_allclose(face_areas(v, [[0, 1, 2], [1, 3, 2]]), [0.5, 0.5])
+    np.testing.assert_allclose(face_areas(tilted, [[0, 1, 2]]), [6.0])
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    np.testing.assert_allclose(face_areas(sphere.vertices, sphere.faces), sphere.area_faces,
+                               rtol=1e-12)  # fmt: skip
+    assert face_areas(v, np.zeros((0, 3), int)).shape == (0,)

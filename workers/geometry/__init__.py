@@ -6,7 +6,8 @@
 - :mod:`.neighbourhoods` — Euclidean radius neighbourhoods and Gaussian-weighted
   averages G(f, σ) at many σ, exact and grid-accelerated (Lee et al. 2005).
 - :mod:`.normalisation` — Itti's non-linear normalisation and min–max.
-- :mod:`.measures` — bounding-box diagonal and mean edge length.
+- :mod:`.measures` — bounding-box diagonal, face areas and mean edge length.
+- :mod:`.eigen` — dense symmetric eigendecomposition that releases the GIL.
 """
 
 from workers.geometry.connectivity import (
@@ -25,7 +26,7 @@ from workers.geometry.curvature import (
     mixed_voronoi_areas,
     vertex_normals,
 )
-from workers.geometry.measures import bounding_box_diagonal, mean_edge_length
+from workers.geometry.measures import bounding_box_diagonal, face_areas, mean_edge_length
 from workers.geometry.neighbourhoods import (
     gaussian_weighted_averages,
     gaussian_weighted_averages_grid,
@@ -40,6 +41,7 @@ __all__ = [
     "bounding_box_diagonal",
     "cotangent_laplacian",
     "cotangent_weights",
+    "face_areas",
     "gaussian_weighted_averages",
     "gaussian_weighted_averages_grid",
     "grid_nodes",

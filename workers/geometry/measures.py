@@ -40,6 +40,38 @@ def bounding_box_diagonal(vertices: ArrayLike) -> float:
     return float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
 
 
+def face_areas(vertices: ArrayLike, faces: ArrayLike) -> np.ndarray:
+    """Area of each triangle.
+
+    Parameters
+    ----------
+    vertices : (n, 3) array_like of float
+    faces : (m, 3) array_like of int
+
+    Returns
+    -------
+    (m,) ndarray of float64
+        ½‖(b − a) × (c − a)‖ per face (a, b, c).
+
+    Notes
+    -----
+    The cross product is written out per component on (m,) columns: ``np.cross`` on
+    a gathered (m, 3, 3) array took ~0.45 s of the ~1 s that area-uniform sampling
+    spent on a 2M-face mesh.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        return np.zeros(0)
+    a = v[f[:, 0]]
+    e1 = v[f[:, 1]] - a
+    e2 = v[f[:, 2]] - a
+    cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
 def mean_edge_length(vertices: ArrayLike, faces: ArrayLike) -> float:
     """Mesh resolution: mean length of the unique (undirected) edges.
 

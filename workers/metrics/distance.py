@@ -19,7 +19,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from workers.config import job_threads
-from workers.geometry import bounding_box_diagonal
+from workers.geometry import bounding_box_diagonal, face_areas
 
 
 # Inlined into the candidate loop: as a called function each evaluation built
@@ -197,9 +197,7 @@ def sample_surface(
     rng = np.random.default_rng(seed)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int64)
-    tri = v[f]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    cdf = np.cumsum(area)
+    cdf = np.cumsum(face_areas(v, f))
     if count <= 0 or cdf[-1] <= 0:
         return np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
     face = np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right")
@@ -207,7 +205,7 @@ def sample_surface(
     r1 = np.sqrt(rng.random(count))
     r2 = rng.random(count)
     bary = np.stack([1.0 - r1, r1 * (1.0 - r2), r1 * r2], axis=1)
-    points = np.einsum("ij,ijk->ik", bary, tri[face])
+    points = np.einsum("ij,ijk->ik", bary, v[f[face]])
     return points, face, bary
 
 

@@ -16,7 +16,9 @@ run on one, and "sw, greedy order" the same run without the engine's sweep
 phase (every collapse in exact key order, as before the sweeps); where a level
 takes no sweeps (below 500K faces, or free collapses first) both columns run
 the same code and their ratio shows the machine's noise. Also 4-level
-LOD chains (50/20/10/5 % and 10/5/2/1 %) against their finest level alone.
+LOD chains (50/20/10/5 % and 10/5/2/1 %) against their finest level alone and
+against their coarsest level made directly from the mesh (the same number of
+collapses as the chain).
 
 Targets: ``saliency_weighted`` ≤ 1.5× fast-simplification at 1M faces; a
 4-level chain ≤ 1.5× its finest level alone.
@@ -156,9 +158,10 @@ def chain_speed(label, mesh, sal, repeats, fractions):
         s = get(name)
         t = interleaved({
             "fine": lambda s=s: s.simplify(mesh, sal, targets[0], s.params(), null_progress),
+            "coarse": lambda s=s: s.simplify(mesh, sal, targets[-1], s.params(), null_progress),
             "chain": lambda s=s: lod_chain(mesh, sal, targets, s, s.params()),
         }, repeats)  # fmt: skip
-        out[name] = (t["fine"], t["chain"])
+        out[name] = (t["fine"], t["coarse"], t["chain"])
     return out
 
 
@@ -236,20 +239,23 @@ def main() -> None:
             line += f" {r['pymeshlab']:.2f} |"
         print(line, flush=True)
 
-    print("\n## 4-level LOD chain vs its finest level alone (seconds)\n")
+    print("\n## 4-level LOD chain vs its finest and its coarsest level alone (seconds)\n")
     # A cascaded chain removes (1 − coarsest) / (1 − finest) times the faces its
-    # finest level removes: 1.9× for 50/20/10/5 %, 1.1× for 10/5/2/1 %.
-    print("| mesh | levels | simplifier | finest alone | chain | ratio | collapses ratio |")
-    print("|---|---|---|---|---|---|---|")
+    # finest level removes (1.9× for 50/20/10/5 %, 1.1× for 10/5/2/1 %), and as
+    # many as its coarsest level made directly from the mesh.
+    print("| mesh | levels | simplifier | finest alone | coarsest alone | chain "
+          "| chain / finest | chain / coarsest | collapses, chain / finest |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
     for fractions in ((0.5, 0.2, 0.1, 0.05), (0.1, 0.05, 0.02, 0.01)):
         levels = "/".join(f"{f:.0%}" for f in fractions)
         for label in ("igea", "igea-1M", "igea-1M-loop"):
             c = chain_speed(label, meshes[label], sal[label], args.repeats, fractions)
             for name in ("qem", "saliency_weighted"):
-                fine, ch = c[name]
+                fine, coarse, ch = c[name]
                 work = (1 - fractions[-1]) / (1 - fractions[0])
-                print(f"| {label} | {levels} | {name} | {fine:.3f} | {ch:.3f} | "
-                      f"{ch / fine:.2f}× | {work:.2f}× |", flush=True)  # fmt: skip
+                print(f"| {label} | {levels} | {name} | {fine:.3f} | {coarse:.3f} | {ch:.3f} | "
+                      f"{ch / fine:.2f}× | {ch / coarse:.2f}× | {work:.2f}× |",
+                      flush=True)  # fmt: skip
 
     if args.quick:
         return

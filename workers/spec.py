@@ -23,8 +23,9 @@ from workers.saliency import methods
 #: partitioned pass on SALIENCE_THREADS), BLAS threads in spectral, stats.threads;
 #: 5: spectral reads Eq. 9 elementwise and smooths its bank along normals;
 #: 6: the engine sweeps the cheap collapses of levels that start with >= 500K faces;
-#: 7: spectral's proxy size is chosen by the mesh).
-PIPELINE_VERSION = "7"
+#: 7: spectral's proxy size is chosen by the mesh; 8: spectral decomposes 1,000-vertex
+#: proxies in float32).
+PIPELINE_VERSION = "8"
 
 
 class SpecError(ValueError):

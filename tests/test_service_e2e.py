@@ -193,6 +193,30 @@ def test_killed_worker_job_is_retried_and_next_job_succeeds(tmp_path):
         server.close()
 
 
+def test_threaded_methods_run_in_forked_job_children(tmp_path):
+    # Job children are forked from a worker that ran its warm-up job. Spectral's two
+    # concurrent GIL-releasing decompositions and the parallel kernels of local_global
+    # and global_rarity must work there, on two threads.
+    server = start_embedded(tmp_path / "data", workers=1, extra_env={"SALIENCE_THREADS": "2"})
+    try:
+        mesh = bumpy_sphere(3)  # 642 vertices, its own spectral proxy
+        methods = {"spectral": {}, "local_global": {},
+                   "global_rarity": {}}  # fmt: skip
+        job = server.submit(encode(mesh, "ply"), "t.ply", {"cache": False,
+                                                          "methods": methods}).json()
+        done = server.wait(job["id"], timeout=300)
+        assert done["status"] == "succeeded", done
+        npz = np.load(io.BytesIO(server.http.get(
+            f"/v1/jobs/{job['id']}/artifacts/saliency.npz").content))
+        bump = bump_vertices(mesh)
+        for name in methods:
+            assert npz[name].shape == (len(mesh.vertices),)
+            assert np.ptp(npz[name]) > 0.5, name
+        assert npz["spectral"][bump].mean() > npz["spectral"][~bump].mean()
+    finally:
+        server.close()
+
+
 def _worker_pid(server, job_id: str) -> int:
     from workers.store.jobstore import JobStore
 

@@ -789,7 +789,13 @@ def compute(
     pipeline-4 reading (matrix Eq. 9, full displacement) gave 0.18 after the log
     and 0.23 before it, and ten variants of it (m-independent floors on ε,
     replicate padding of the moving average, area-weighted smoothing, the
-    un-normalised W) at most 0.46 after the log.
+    un-normalised W) at most 0.46 after the log. Under this reading, measured
+    since: the rank correlation (Spearman) of the two S̃ is 0.17, so the ranks of
+    the low background are unrelated between the two proxies and the Pearson 0.90
+    comes from the salient peaks alone; an m-independent ε floor (0.4 edges of a
+    regular triangulation of the proxy's area with 1,000 or 2,000 vertices, the
+    same ε for both proxies) gives 0.43 / 0.49 after the log; 50 or 150 final
+    smoothing iterations instead of 15 give 0.59 / 0.69.
 
     Speed (same equations as :func:`_reference_compute`; in float64 equal to it to
     1e-6 in the tests): Eq. 9 summed per row as Σ_f exp(R(f)) (1 − λ_f) B_if²

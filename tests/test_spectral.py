@@ -10,7 +10,11 @@ from scipy.stats import rankdata
 
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
 from workers.geometry.curvature import vertex_normals
-from workers.geometry.laplacian import gaussian_smooth_points, normalised_laplacian_dense
+from workers.geometry.laplacian import (
+    gaussian_smooth_bank,
+    gaussian_smooth_points,
+    normalised_laplacian_dense,
+)
 from workers.geometry.proxy import build_proxy
 from workers.mesh.errors import MeshError
 from workers.saliency import get
@@ -19,6 +23,7 @@ from workers.saliency.spectral import (
     _canonical,
     _mean_edge,
     _reference_compute,
+    _reference_smooth,
     compute,
     decomposition_precision,
     dynamic_scale,
@@ -318,6 +323,19 @@ def test_gaussian_smoothing_is_a_normalised_gaussian_average():
     w12 = np.exp(-2.0)
     assert out[1, 0] == pytest.approx((w01 * 0 + 1 + w12 * 3) / (1 + w01 + w12))
     np.testing.assert_array_equal(gaussian_smooth_points(pts, 0.0), pts)
+
+
+def test_one_neighbour_search_for_the_bank_gives_each_smoothing_exactly():
+    rng = np.random.default_rng(5)
+    pts = rng.random((300, 3))
+    pts[7] = pts[3]  # a coincident pair
+    sigmas = [0.05, 0.12 * rng.random(300) + 0.01, np.zeros(300), 0.2]
+    bank = gaussian_smooth_bank(pts, sigmas, 2.5)
+    for sigma, got in zip(sigmas, bank, strict=True):
+        want = _reference_smooth(pts, np.broadcast_to(sigma, (300,)), 2.5)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(bank[2], pts)  # σ = 0 keeps every point
+    assert not np.allclose(bank[3], pts)
 
 
 def test_dynamic_scale_is_two_on_a_uniform_mesh_and_grows_with_density():

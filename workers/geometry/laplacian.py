@@ -9,7 +9,8 @@ Kernels of Song, Liu, Martin, Rosin, "Mesh saliency via spectral processing", AC
   Laplacian I − D^{-1} W of Eq. 4;
 - :func:`gaussian_smooth_points` — Gaussian-weighted averages of the positions over
   Euclidean balls of radius ``radius_factor · σ``, σ per centre allowed (Eq. 10–11
-  with the neighbourhood of Sec. 3.1 and the per-vertex scale of Sec. 3.2);
+  with the neighbourhood of Sec. 3.1 and the per-vertex scale of Sec. 3.2), and
+  :func:`gaussian_smooth_bank`, the same at several σ with one neighbour search;
 - :func:`mean_ring_distance` — the per-vertex mean distance to the 1-ring (Eq. 17).
 """
 
@@ -112,7 +113,8 @@ def gaussian_smooth_points(
     """Gaussian-weighted average of the points around every point.
 
     F(p_i) = Σ_{j: ‖p_j − p_i‖ ≤ r_i} p_j g_ij / Σ_j g_ij, g_ij = exp(−‖p_i − p_j‖² / (2σ_i²)),
-    r_i = radius_factor · σ_i; p_i itself is always in its neighbourhood.
+    r_i = radius_factor · σ_i; p_i itself is always in its neighbourhood (a centre
+    with σ_i = 0 keeps its position).
 
     Parameters
     ----------
@@ -131,30 +133,66 @@ def gaussian_smooth_points(
     ----------
     .. [1] Song et al. 2014, Eq. 10–11 and Sec. 3.1 (neighbourhood of radius 2.5√t).
     """
+    return gaussian_smooth_bank(points, [sigma], radius_factor)[0]
+
+
+def gaussian_smooth_bank(
+    points: ArrayLike, sigmas: list, radius_factor: float = 2.5
+) -> list[NDArray[np.float64]]:
+    """:func:`gaussian_smooth_points` at several σ, sharing one neighbour search.
+
+    Each point's neighbourhood is searched once, at its largest radius over
+    ``sigmas``; each smoothing keeps the pairs within its own radius. The same
+    values as separate calls: every pair is weighed from its coordinates, as there.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like of float
+    sigmas : list of float or (n,) array_like of float
+    radius_factor : float, optional
+
+    Returns
+    -------
+    list of (n, 3) ndarray of float64, one per entry of ``sigmas``
+
+    Notes
+    -----
+    Spectral saliency's ten-mesh bank on a 1,000-vertex proxy made ten k-d tree
+    searches (4–11 ms each, and now and then ~0.14 s: the garbage collector
+    walking the searches' Python lists); one search at the largest radius and ten
+    masks of its pairs replace them.
+    """
     p = np.asarray(points, dtype=np.float64)
     n = len(p)
-    s = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,))
-    if n == 0 or not np.any(s > 0):
-        return p.copy()
-    radius = radius_factor * s
-    tree = cKDTree(p)
-    hoods = tree.query_ball_point(p, radius, return_sorted=False)
+    sig = [np.broadcast_to(np.asarray(s, dtype=np.float64), (n,)) for s in sigmas]
+    if n == 0 or not any(np.any(s > 0) for s in sig):
+        return [p.copy() for _ in sig]
+    radius = np.max([radius_factor * s for s in sig], axis=0)
+    hoods = cKDTree(p).query_ball_point(p, radius, return_sorted=False)
     counts = np.fromiter((len(h) for h in hoods), dtype=np.int64, count=n)
     j = np.concatenate([np.asarray(h, dtype=np.int64) for h in hoods])
     i = np.repeat(np.arange(n), counts)
-    d2 = np.einsum("ij,ij->i", p[j] - p[i], p[j] - p[i])
-    with np.errstate(divide="ignore"):
-        g = np.exp(-d2 / (2.0 * s[i] ** 2))
-    g[i == j] = 1.0  # also for σ_i = 0: a point is its own neighbour
-    total = np.bincount(i, g, n)
-    out = np.empty_like(p)
-    for axis in range(3):
-        out[:, axis] = np.bincount(i, g * p[j, axis], n) / total
+    other = i != j  # each centre weighs itself by exp(0) = 1 below
+    i, j = i[other], j[other]
+    diff = p[j] - p[i]
+    d2 = np.einsum("ij,ij->i", diff, diff)
+    dist = np.sqrt(d2)
+    out = []
+    for s in sig:
+        near = (dist <= radius_factor * s[i]) & (s[i] > 0)
+        ii, jj = i[near], j[near]
+        g = np.exp(-d2[near] / (2.0 * s[ii] ** 2))
+        total = 1.0 + np.bincount(ii, g, n)
+        smoothed = np.empty_like(p)
+        for axis in range(3):
+            smoothed[:, axis] = (p[:, axis] + np.bincount(ii, g * p[jj, axis], n)) / total
+        out.append(smoothed)
     return out
 
 
 __all__ = [
     "distance_weighted_adjacency",
+    "gaussian_smooth_bank",
     "gaussian_smooth_points",
     "mean_ring_distance",
     "normalised_laplacian_dense",

@@ -35,7 +35,7 @@ from workers.geometry.connectivity import unique_edges, vertex_adjacency
 from workers.geometry.curvature import vertex_normals
 from workers.geometry.eigen import symmetric_eigh
 from workers.geometry.laplacian import (
-    gaussian_smooth_points,
+    gaussian_smooth_bank,
     mean_ring_distance,
     normalised_laplacian_dense,
 )
@@ -462,19 +462,19 @@ def smoothing_bank(
     if p.bank_displacement == "normal" and normals is None:
         raise ValueError("bank_displacement='normal' needs the vertex normals")
 
-    def smooth(sigma):
-        out = gaussian_smooth_points(vertices, sigma, p.radius_factor)  # Eq. 10–11
+    def along_normals(out):
         if p.bank_displacement == "full":
             return out
         along = np.einsum("ij,ij->i", out - vertices, normals)
         return vertices + along[:, None] * normals
 
-    fixed, dynamic = [], []
+    sigmas = []
     for s in p.scales:
         t = s * eps * eps
-        fixed.append(smooth(np.sqrt(t)))
-        dynamic.append(smooth(np.sqrt(k * t)))  # radius 2.5√(k(i)t), Sec. 3.2
-    return fixed, dynamic, k
+        sigmas += [np.sqrt(t), np.sqrt(k * t)]  # radius 2.5√(k(i)t), Sec. 3.2
+    smoothed = [along_normals(x) for x in gaussian_smooth_bank(vertices, sigmas,
+                                                               p.radius_factor)]  # Eq. 10–11
+    return smoothed[0::2], smoothed[1::2], k
 
 
 def proxy_saliency(

@@ -835,30 +835,31 @@ def compute(
       one then), so the service gives each worker process's jobs cores ÷ workers
       threads.
 
-    Whole method (``benchmarks/spectral.py``, two BLAS threads; in one session whose
-    machine ran ~1.4× slower than in the one before, where fixed m = 2,000 took igea
-    5.7 s): with m chosen by the mesh / m fixed at 2,000 in the same run, fresh
-    processes: rocker-arm (10K; m = 1,000 chosen) 3.11 / 7.86 s (the
-    straightforward implementation at the chosen m: 6.43 s); igea (134K; 1,000)
-    3.22–3.35 / 9.29–9.76 s, and 2.62 / 8.14 s best of three in one process (warm
-    numba caches, as in a service worker, whose warm-up job loads them: the cold
-    proxy fit costs ~0.3 s more); 1M vertices (1,000) 16.57 / 16.90 s, 1.32 GB peak
-    (another run: 19.64 / 17.86 s). At 1M the chosen m saves the spectra (1.8
-    against 6.7 s) but doubles the final smoothing (300 iterations against 150, ∝
-    n/m: 7.9 against 5.1 s, with :func:`~workers.geometry.proxy.laplacian_smooth`
-    on two threads), and the simplification (4.4–5.5 s) weighs as much. Earlier,
-    quieter runs at m = 2,000 fixed: igea 5.72 s, 1M 13.51 s; elementwise / float64
-    / pipeline 4's matrix reading at m = 2,000, rocker-arm 5.04 / 8.08 / 3.75 s.
-    At m = 2,000 the 3-s target at 100K is out of reach: ten decompositions take ~0.5 s
-    each (reduction ~0.2 s, divide and conquer ~0.15 s, back-transformation
-    ~0.15 s), near what two cores give for these flops. Computing only
-    the eigenvectors whose exp(R) differs from 1 does not pay: the error of
-    dropping eigenpairs is bounded by their largest |(exp R − 1)(1 − λ)| (the
-    B_if² of a vertex sum to 1), and on horse's proxy keeping those above 10⁻⁴ of
-    the largest keeps 774 of 2,000 with an error of 1e-4 against S values of
-    1e-3–1e-2; subsets of tridiagonal eigenvectors (MRRR, bisection and inverse
-    iteration) also cost 0.3–0.6 ms per vector, no less than divide and conquer
-    for all of them.
+    Whole method (``benchmarks/spectral.py``, two threads, a fresh process per
+    path, all paths in one run): with m chosen by the mesh / m fixed at 2,000:
+    rocker-arm (10K; m = 1,000 chosen) 1.40 / 6.44 s (the straightforward
+    implementation at the chosen m: 5.42 s); igea (134K; 1,002) 2.49 / 6.89 s
+    (other fresh runs of the chosen m in that session: seven at 2.46–2.97 s
+    before the bank's shared neighbour search, three at 2.61–2.64 s after it,
+    in a phase where the simplification alone took 0.77–0.80 s); 1M vertices (1,002)
+    16.32 / 17.77 s, 1.31 GB peak. igea's stages at the chosen m: simplify 0.77,
+    proxy fit 0.53 (of which ~0.3 s is numba loading its first kernel in the
+    process; a service worker's warm-up job has loaded it), bank 0.04, spectra
+    0.87, map 0.21. At 1M the chosen m saves the spectra (0.8 against 5.6 s) but
+    doubles the final smoothing (300 iterations against 150, ∝ n/m: 8.5 against
+    5.6 s, with :func:`~workers.geometry.proxy.laplacian_smooth` on two threads),
+    and the simplification (5.1–6.0 s) weighs as much. The previous session, on
+    the same box, before the two-at-a-time decompositions: igea 3.22–3.35 s,
+    rocker-arm 3.11 s, 1M 16.57–20.19 s.
+    At m = 2,000 the 3-s target at 100K stays out of reach: one decomposition takes ~0.5
+    s with two BLAS threads (reduction ~0.2 s, divide and conquer ~0.15 s,
+    back-transformation ~0.15 s) and two single-threaded ones at once ~1.2 s, so ten
+    take ~6 s. Computing only the eigenvectors whose exp(R) differs from 1 does not pay:
+    the error of dropping eigenpairs is bounded by their largest |(exp R − 1)(1 − λ)|
+    (the B_if² of a vertex sum to 1), and on horse's proxy keeping those above 10⁻⁴ of
+    the largest keeps 774 of 2,000 with an error of 1e-4 against S values of 1e-3–1e-2;
+    subsets of tridiagonal eigenvectors (MRRR, bisection and inverse iteration) also
+    cost 0.3–0.6 ms per vector, no less than divide and conquer for all of them.
     """
     p = params
     surface, summed = _smoothed_scale_saliency(mesh, p, progress)

@@ -851,8 +851,8 @@ def compute(
     and the simplification (5.1–6.0 s) weighs as much. The previous session, on
     the same box, before the two-at-a-time decompositions: igea 3.22–3.35 s,
     rocker-arm 3.11 s, 1M 16.57–20.19 s.
-    At m = 2,000 the 3-s target at 100K stays out of reach: one decomposition takes ~0.5
-    s with two BLAS threads (reduction ~0.2 s, divide and conquer ~0.15 s,
+    At m = 2,000 the 3-s target at 100K stays out of reach: one decomposition takes ~0.5 s
+    with two BLAS threads (reduction ~0.2 s, divide and conquer ~0.15 s,
     back-transformation ~0.15 s) and two single-threaded ones at once ~1.2 s, so ten
     take ~6 s. Computing only the eigenvectors whose exp(R) differs from 1 does not pay:
     the error of dropping eigenpairs is bounded by their largest |(exp R − 1)(1 − λ)|

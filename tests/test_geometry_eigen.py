@@ -32,6 +32,19 @@ def test_equals_scipy_eigh_and_decomposes_the_matrix(dtype, tol):
     np.testing.assert_allclose(np.abs(v), np.abs(vectors.T), atol=100 * tol)
 
 
+def test_overwrite_uses_the_matrix_itself_and_gives_the_same_result():
+    a = random_symmetric(50, np.float64, seed=2)
+    values, rows = symmetric_eigh(a)
+    b = a.copy()
+    v2, r2 = symmetric_eigh(b, overwrite_a=True)
+    assert r2 is b
+    np.testing.assert_array_equal(v2, values)
+    np.testing.assert_array_equal(r2, rows)
+    f = np.asfortranarray(a)  # not C-ordered: copied, left as it was
+    symmetric_eigh(f, overwrite_a=True)
+    np.testing.assert_array_equal(f, a)
+
+
 def test_reads_only_the_upper_triangle_of_a_c_ordered_matrix():
     # LAPACK's column-major lower triangle is the row-major upper one.
     a = random_symmetric(40, np.float64, seed=1)

@@ -44,21 +44,24 @@ def _routine(name: str):
 _ROUTINES = {np.dtype(np.float32): _routine("ssyevd"), np.dtype(np.float64): _routine("dsyevd")}
 
 
-def symmetric_eigh(a: NDArray) -> tuple[NDArray, NDArray]:
+def symmetric_eigh(a: NDArray, overwrite_a: bool = False) -> tuple[NDArray, NDArray]:
     """Eigenvalues (ascending) and eigenvectors of the symmetric ``a`` (LAPACK syevd).
 
     Parameters
     ----------
     a : (n, n) ndarray of float32 or float64
         Symmetric; only its upper triangle (row-major terms; LAPACK's column-major
-        lower one) is read, and it is not modified. The arithmetic is ``a``'s dtype.
+        lower one) is read. The arithmetic is ``a``'s dtype.
+    overwrite_a : bool, optional
+        Let the eigenvectors overwrite ``a`` when it is C-contiguous and writeable
+        (no copy of the matrix); otherwise ``a`` is left as it was.
 
     Returns
     -------
     eigenvalues : (n,) ndarray, ascending
     eigenvectors : (n, n) ndarray
         Row f is the unit eigenvector of eigenvalue f (the transpose of
-        scipy.linalg.eigh's matrix, without a copy).
+        scipy.linalg.eigh's matrix, without a copy); ``a`` itself when overwritten.
 
     Raises
     ------
@@ -74,7 +77,8 @@ def symmetric_eigh(a: NDArray) -> tuple[NDArray, NDArray]:
     n = a.shape[0]
     # A C-ordered symmetric matrix is its own column-major transpose; on return its
     # columns (column-major) are the eigenvectors, i.e. its rows in C order.
-    vectors = np.array(a, order="C", copy=True)
+    in_place = overwrite_a and a.flags.c_contiguous and a.flags.writeable
+    vectors = a if in_place else np.array(a, order="C", copy=True)
     values = np.empty(n, dtype=a.dtype)
     if n == 0:
         return values, vectors

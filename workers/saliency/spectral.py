@@ -309,7 +309,7 @@ def spectral_filter(
     tol = _null_tolerance(lap)
     m = len(lap)
     if solver == "full" or m < 3:
-        lam, rows = symmetric_eigh(lap)  # rows: Bᵀ
+        lam, rows = symmetric_eigh(lap, overwrite_a=True)  # rows: Bᵀ
         g = spectral_weights(lam, taps, tol)
         bt = rows.astype(np.float64, copy=False)
         return bt.T @ (g * (bt @ rhs))
@@ -355,10 +355,10 @@ def spectral_diagonal(lap: NDArray, taps: int) -> NDArray[np.float64]:
     back-transformation is needed here: every entry of B enters).
     """
     tol = _null_tolerance(lap)
-    lam, rows = symmetric_eigh(lap)  # Eq. 5; rows: Bᵀ, so Σ_f c_f B_if² = (c ⋅ rows²)_i
+    lam, rows = symmetric_eigh(lap, overwrite_a=True)  # Eq. 5; rows: Bᵀ
     g = spectral_weights(lam, taps, tol)  # Eq. 6–8
     c = (g - 1.0) * (1.0 - lam.astype(np.float64))
-    return c.astype(rows.dtype) @ np.square(rows)
+    return c.astype(rows.dtype) @ np.square(rows)  # Σ_f c_f B_if²
 
 
 def spectral_saliency(
@@ -795,7 +795,9 @@ def compute(
     comes from the salient peaks alone; an m-independent ε floor (0.4 edges of a
     regular triangulation of the proxy's area with 1,000 or 2,000 vertices, the
     same ε for both proxies) gives 0.43 / 0.49 after the log; 50 or 150 final
-    smoothing iterations instead of 15 give 0.59 / 0.69.
+    smoothing iterations instead of 15 give 0.59 / 0.69; a vertex-clustering
+    proxy (evenly sampled) 0.53; floors of 0.1 / 0.3 / 1 × the median of S̃ under
+    the log 0.50 / 0.54 / 0.63.
 
     Speed (same equations as :func:`_reference_compute`; in float64 equal to it to
     1e-6 in the tests): Eq. 9 summed per row as Σ_f exp(R(f)) (1 − λ_f) B_if²

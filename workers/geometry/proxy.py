@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 
 from workers.config import job_threads
 from workers.geometry.connectivity import referenced_vertices, vertex_adjacency
+from workers.geometry.measures import face_areas
 
 
 @dataclass(frozen=True)
@@ -139,8 +140,7 @@ def build_clustered_proxy(vertices: ArrayLike, faces: ArrayLike, max_vertices: i
         return Proxy(v, f, np.arange(n, dtype=np.int64), identity=True)
     target = max(4, int(max_vertices))
     lo = v.min(axis=0)
-    d0, d1 = v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
-    area = 0.5 * float(np.linalg.norm(np.cross(d0, d1), axis=1).sum())
+    area = float(face_areas(v, f).sum())
     # At least a millionth of the box's longest side, so that cell keys fit in int64.
     floor = 1e-6 * max(float(np.ptp(v, axis=0).max()), 1e-300)
     cell = max(np.sqrt(area / target), floor)

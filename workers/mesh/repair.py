@@ -19,6 +19,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from workers.geometry.measures import face_areas
 from workers.mesh.errors import MeshError
 
 #: Faces whose area is below this fraction of the squared bounding-box diagonal
@@ -115,9 +116,7 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
         | (welded_faces[:, 1] == welded_faces[:, 2])
         | (welded_faces[:, 0] == welded_faces[:, 2])
     )
-    tri = vertices[faces]
-    double_area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    degenerate = repeated | (0.5 * double_area <= ZERO_AREA_FRACTION * diagonal**2)
+    degenerate = repeated | (face_areas(vertices, faces) <= ZERO_AREA_FRACTION * diagonal**2)
 
     keep = ~degenerate
     duplicate = np.zeros(len(faces), dtype=bool)

@@ -89,8 +89,9 @@ def available_cores() -> int:
 
 def job_threads() -> int:
     """Threads one job may use (``SALIENCE_THREADS``): the engine simplifiers'
-    partitions, the BLAS threads of spectral saliency and the renderer's ray-casting
-    threads. Default: every available core; ``salience serve`` / ``worker`` set it
+    partitions, spectral saliency's concurrent decompositions, the row ranges of the
+    numba kernels (:func:`workers.parallel.over_ranges`) and the renderer's
+    ray-casting threads. Default: every available core; ``salience serve`` / ``worker`` set it
     to cores ÷ worker processes."""
     raw = _env("THREADS")
     if raw is None:

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from workers.geometry.curvature import vertex_normals
 from workers.geometry.measures import bounding_box_diagonal, mean_edge_length
+from workers.parallel import over_ranges
 
 #: Zernike order used by default: every moment with n ≤ 8 (25 magnitudes per scale).
 DEFAULT_ORDER = 8
@@ -93,13 +94,11 @@ def _tangent_basis(nx, ny, nz):
     return tx / s, ty / s, tz / s
 
 
-@nb.njit(cache=True, parallel=True)
-def _principal_frames(points, normals, centres, cnormals, radius, lo, h, dims, start, order):
-    q = centres.shape[0]
-    e1 = np.zeros((q, 3))
-    e2 = np.zeros((q, 3))
+@nb.njit(cache=True, nogil=True)
+def _principal_frame_rows(points, normals, centres, cnormals, radius, lo, h, dims, start, order,
+                          e1, e2, first, last):  # fmt: skip
     r2 = radius * radius
-    for i in nb.prange(q):
+    for i in range(first, last):
         nx, ny, nz = cnormals[i, 0], cnormals[i, 1], cnormals[i, 2]
         if nx * nx + ny * ny + nz * nz < 0.5:
             continue
@@ -154,7 +153,6 @@ def _principal_frames(points, normals, centres, cnormals, radius, lo, h, dims, s
         e2[i, 0] = ny * e1[i, 2] - nz * e1[i, 1]
         e2[i, 1] = nz * e1[i, 0] - nx * e1[i, 2]
         e2[i, 2] = nx * e1[i, 1] - ny * e1[i, 0]
-    return e1, e2
 
 
 def principal_frames(
@@ -206,7 +204,10 @@ def principal_frames(
         return np.zeros((0, 3)), np.zeros((0, 3))
     lo, h, dims = _hash_frame(v, float(radius))
     start, order = _hash_points(v, lo, h, dims)
-    return _principal_frames(v, nrm, c, cn, float(radius), lo, h, dims, start, order)
+    e1, e2 = np.zeros((len(c), 3)), np.zeros((len(c), 3))
+    over_ranges(len(c), lambda a, b: _principal_frame_rows(
+        v, nrm, c, cn, float(radius), lo, h, dims, start, order, e1, e2, a, b))
+    return e1, e2
 
 
 # --------------------------------------------------------------------------- Zernike
@@ -390,18 +391,16 @@ def _register_faces(vertices, faces, lo, h, dims):
     return start, ids, cmin
 
 
-@nb.njit(cache=True, parallel=True)
-def _raster_heights(
+@nb.njit(cache=True, nogil=True)
+def _raster_height_rows(
     vertices, faces, centres, normals, e1, e2, radii, grid, index, ncells,
-    lo, h, dims, start, ids, cmin,
+    lo, h, dims, start, ids, cmin, out, first, last,
 ):
-    q = centres.shape[0]
     ns = radii.shape[0]
-    out = np.empty((q, ns, ncells), np.float32)
     rmax = radii.max()
     reach = rmax * math.sqrt(2.0)
     half = grid / 2.0
-    for i in nb.prange(q):
+    for i in range(first, last):
         best = np.full((ns, ncells), np.inf)
         px, py, pz = centres[i, 0], centres[i, 1], centres[i, 2]
         ux, uy, uz = e1[i, 0], e1[i, 1], e1[i, 2]
@@ -492,7 +491,6 @@ def _raster_heights(
                 z = best[s, col]
                 # No surface within |height| ≤ r along the ray: the surface falls away.
                 out[i, s, col] = -1.0 if z == np.inf else z / r
-    return out
 
 
 def _frames_args(vertices, faces, centres, normals, e1, e2):
@@ -551,7 +549,7 @@ def height_maps(
     ray meets no surface within |height| ≤ r take −1 (height −r): on an outward-oriented
     closed surface the surface has fallen away below the plane there (a sharp tip); on
     an open border it is missing. All scales are rasterised in one pass over the
-    triangles near each centre (numba, parallel over centres).
+    triangles near each centre (numba, the centres split between the job's threads).
     """
     v, f, c, n, a, b = _frames_args(vertices, faces, centres, normals, e1, e2)
     r = np.asarray(radii, dtype=np.float64)
@@ -565,9 +563,11 @@ def height_maps(
     # Hash cells a third of the reach: the scanned box then holds little beyond the ball.
     lo, h, dims = _hash_frame(v, reach / 3.0)
     start, ids, cmin = _register_faces(v, f, lo, h, dims)
-    return _raster_heights(
-        v, f, c, n, a, b, r, int(grid), index, ncells, lo, h, dims, start, ids, cmin
-    )
+    out = np.empty((len(c), len(r), ncells), np.float32)
+    over_ranges(len(c), lambda first, last: _raster_height_rows(
+        v, f, c, n, a, b, r, int(grid), index, ncells, lo, h, dims, start, ids, cmin, out,
+        first, last))
+    return out
 
 
 def height_maps_raycast(

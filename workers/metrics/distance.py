@@ -11,8 +11,6 @@ so the distances are exact.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numba as nb
 import numpy as np
 import trimesh
@@ -20,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from workers.config import job_threads
 from workers.geometry import bounding_box_diagonal, face_areas
+from workers.parallel import over_ranges
 
 
 # Inlined into the candidate loop: as a called function each evaluation built
@@ -92,14 +91,8 @@ def _min_over_candidates(points, cand, tri, best, lo, hi):
 def _nearest_candidates(points, cand, tri) -> np.ndarray:
     """:func:`_min_over_candidates` over all points, in chunks on the job's threads."""
     best = np.empty(len(points))
-    threads = job_threads()
-    bounds = np.linspace(0, len(points), threads + 1).astype(np.int64)
-    if threads == 1 or len(points) < 10_000:
-        _min_over_candidates(points, cand, tri, best, 0, len(points))
-        return best
-    with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(lambda t: _min_over_candidates(points, cand, tri, best, bounds[t],
-                                                     bounds[t + 1]), range(threads)))  # fmt: skip
+    over_ranges(len(points), lambda lo, hi: _min_over_candidates(points, cand, tri, best, lo, hi),
+                min_rows=5_000)  # fmt: skip
     return best
 
 

@@ -37,6 +37,7 @@ from workers.geometry import bounding_box_diagonal, minmax_normalise, unique_edg
 from workers.geometry.graph_segmentation import felzenszwalb_segmentation
 from workers.geometry.height_descriptor import height_descriptor
 from workers.geometry.proxy import build_proxy, map_to_full
+from workers.parallel import over_ranges
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import Method, referenced_surface, register
 
@@ -173,16 +174,22 @@ def suppress(x: NDArray[np.float64], h: float) -> NDArray[np.float64]:
     return np.where(x > h, x, x * x / h)
 
 
-@nb.njit(cache=True, parallel=True)
-def _pair_distances(a, ia, b, ib):
-    """‖a[ia[k]] − b[ib[k]]‖ for every k, without (k, d) temporaries."""
-    out = np.empty(ia.shape[0])
-    for k in nb.prange(ia.shape[0]):
+@nb.njit(cache=True, nogil=True)
+def _pair_distance_rows(a, ia, b, ib, out, lo, hi):
+    for k in range(lo, hi):
         acc = 0.0
         for j in range(a.shape[1]):
             t = a[ia[k], j] - b[ib[k], j]
             acc += t * t
         out[k] = np.sqrt(acc)
+
+
+def _pair_distances(a, ia, b, ib):
+    """‖a[ia[k]] − b[ib[k]]‖ for every k, without (k, d) temporaries, on the job's
+    threads (:func:`workers.parallel.over_ranges`)."""
+    out = np.empty(ia.shape[0])
+    over_ranges(len(out), lambda lo, hi: _pair_distance_rows(a, ia, b, ib, out, lo, hi),
+                min_rows=10_000)  # fmt: skip
     return out
 
 

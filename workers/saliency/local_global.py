@@ -56,6 +56,7 @@ from workers.geometry.proxy import (
     map_to_full,
 )
 from workers.mesh.errors import MeshError
+from workers.parallel import over_ranges
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import Method, referenced_surface, register
 
@@ -263,10 +264,8 @@ def stochastic_laplacian(adjacency: sp.csr_matrix) -> tuple[sp.csr_matrix, sp.cs
     return l_hat, _row_normalise(l_hat)
 
 
-@numba.njit(cache=True, parallel=True)
-def _algorithm1_rows(
-    indptr, indices, data, row_sums, radii, exponent, lo, hi, diffs, nnz, n_threads
-):
+@numba.njit(cache=True, nogil=True)
+def _algorithm1_rows(indptr, indices, data, row_sums, radii, exponent, lo, hi, diffs, nnz):
     """Rows lo … hi − 1 of Algorithm 1, one row at a time (rows are independent).
 
     Row i of F⁽ʰ⁾ is non-zero exactly on the ball of radius R_h around i, so a
@@ -278,74 +277,70 @@ def _algorithm1_rows(
     m = len(indptr) - 1
     H = len(radii)
     r_max = radii[H - 1]
-    rows = hi - lo
-    for t in numba.prange(n_threads):
-        r0 = lo + (rows * t) // n_threads
-        r1 = lo + (rows * (t + 1)) // n_threads
-        prev = np.zeros(m)  # row of F⁽ʰ⁻¹⁾, zero off its support
-        buf_a = np.zeros(m)
-        buf_b = np.zeros(m)
-        seen = np.full(m, -1, dtype=np.int64)
-        order = np.empty(m, dtype=np.int64)
-        ends = np.zeros(r_max + 1, dtype=np.int64)  # ends[r] = |ball(i, r)|
-        for i in range(r0, r1):
-            # Breadth-first order around i up to R_H.
-            seen[i] = i
-            order[0] = i
-            ends[0] = 1
-            start, stop = 0, 1
-            for r in range(1, r_max + 1):
-                n_new = stop
-                for q in range(start, stop):
-                    v = order[q]
-                    for p in range(indptr[v], indptr[v + 1]):
-                        w = indices[p]
-                        if seen[w] != i:
-                            seen[w] = i
-                            order[n_new] = w
-                            n_new += 1
-                start, stop = stop, n_new
-                ends[r] = stop
-            # F⁽¹⁾ row i = L̂ row i / its sum (the stochastic Laplacian 𝓛).
-            for p in range(indptr[i], indptr[i + 1]):
-                prev[indices[p]] = data[p] / row_sums[i]
-            nnz[0, i] = ends[radii[0]]
-            for h in range(2, H + 1):
-                # F⁽ʰ⁻¹⁾ L̂^(h−1): h − 1 products by L̂, the support growing a ring each.
-                src = prev
-                dst = buf_a
-                radius = radii[h - 2]
-                for step in range(h - 1):
-                    radius += 1
-                    for q in range(ends[radius]):
-                        k = order[q]
-                        acc = 0.0
-                        for p in range(indptr[k], indptr[k + 1]):
-                            acc += data[p] * src[indices[p]]
-                        dst[k] = acc
-                    src = dst
-                    dst = buf_b if step % 2 == 0 else buf_a
-                # arctan(h^1.5 ·), Σ_r |F⁽ʰ⁾ − F⁽ʰ⁻¹⁾|, then [·]_r.
-                w = float(h) ** exponent
-                n_sup = ends[radius]
-                d = 0.0
-                total = 0.0
-                for q in range(n_sup):
+    prev = np.zeros(m)  # row of F⁽ʰ⁻¹⁾, zero off its support
+    buf_a = np.zeros(m)
+    buf_b = np.zeros(m)
+    seen = np.full(m, -1, dtype=np.int64)
+    order = np.empty(m, dtype=np.int64)
+    ends = np.zeros(r_max + 1, dtype=np.int64)  # ends[r] = |ball(i, r)|
+    for i in range(lo, hi):
+        # Breadth-first order around i up to R_H.
+        seen[i] = i
+        order[0] = i
+        ends[0] = 1
+        start, stop = 0, 1
+        for r in range(1, r_max + 1):
+            n_new = stop
+            for q in range(start, stop):
+                v = order[q]
+                for p in range(indptr[v], indptr[v + 1]):
+                    w = indices[p]
+                    if seen[w] != i:
+                        seen[w] = i
+                        order[n_new] = w
+                        n_new += 1
+            start, stop = stop, n_new
+            ends[r] = stop
+        # F⁽¹⁾ row i = L̂ row i / its sum (the stochastic Laplacian 𝓛).
+        for p in range(indptr[i], indptr[i + 1]):
+            prev[indices[p]] = data[p] / row_sums[i]
+        nnz[0, i] = ends[radii[0]]
+        for h in range(2, H + 1):
+            # F⁽ʰ⁻¹⁾ L̂^(h−1): h − 1 products by L̂, the support growing a ring each.
+            src = prev
+            dst = buf_a
+            radius = radii[h - 2]
+            for step in range(h - 1):
+                radius += 1
+                for q in range(ends[radius]):
                     k = order[q]
-                    g = np.arctan(w * src[k])
-                    src[k] = g
-                    d += abs(g - prev[k])
-                    total += g
-                diffs[h - 2, i] = d
-                nnz[h - 1, i] = n_sup
-                for q in range(n_sup):
-                    k = order[q]
-                    prev[k] = src[k] / total
-            for q in range(ends[r_max]):
+                    acc = 0.0
+                    for p in range(indptr[k], indptr[k + 1]):
+                        acc += data[p] * src[indices[p]]
+                    dst[k] = acc
+                src = dst
+                dst = buf_b if step % 2 == 0 else buf_a
+            # arctan(h^1.5 ·), Σ_r |F⁽ʰ⁾ − F⁽ʰ⁻¹⁾|, then [·]_r.
+            w = float(h) ** exponent
+            n_sup = ends[radius]
+            d = 0.0
+            total = 0.0
+            for q in range(n_sup):
                 k = order[q]
-                prev[k] = 0.0
-                buf_a[k] = 0.0
-                buf_b[k] = 0.0
+                g = np.arctan(w * src[k])
+                src[k] = g
+                d += abs(g - prev[k])
+                total += g
+            diffs[h - 2, i] = d
+            nnz[h - 1, i] = n_sup
+            for q in range(n_sup):
+                k = order[q]
+                prev[k] = src[k] / total
+        for q in range(ends[r_max]):
+            k = order[q]
+            prev[k] = 0.0
+            buf_a[k] = 0.0
+            buf_b[k] = 0.0
 
 
 def scale_radii(max_iter: int) -> list[int]:
@@ -436,24 +431,17 @@ def local_saliency(
     row_sums = np.asarray(lh.sum(axis=1)).ravel()
     diffs = np.zeros((H - 1, m), dtype=np.float64)
     nnz = np.zeros((H, m), dtype=np.int64)
-    # Rows in chunks, so that progress can be reported; each chunk runs in parallel.
+    # Rows in chunks, so that progress can be reported; each chunk's rows are split
+    # between the job's threads.
     per_row = sum((h - 1) * float(counts[h - 2].mean()) for h in range(2, H + 1)) * 7
     chunk = int(max(256, min(m, 3e8 / max(per_row, 1.0))))
+    indptr, indices = lh.indptr.astype(np.int64), lh.indices.astype(np.int64)
+    radii_h = np.asarray(radii[:H], dtype=np.int64)
     for lo in range(0, m, chunk):
         hi = min(m, lo + chunk)
-        _algorithm1_rows(
-            lh.indptr.astype(np.int64),
-            lh.indices.astype(np.int64),
-            lh.data,
-            row_sums,
-            np.asarray(radii[:H], dtype=np.int64),
-            float(p.scale_exponent),
-            lo,
-            hi,
-            diffs,
-            nnz,
-            numba.get_num_threads(),
-        )
+        over_ranges(hi - lo, lambda a, b, lo=lo: _algorithm1_rows(
+            indptr, indices, lh.data, row_sums, radii_h, float(p.scale_exponent),
+            lo + a, lo + b, diffs, nnz))
         progress(hi / m, f"stochastic Laplacian {hi}/{m} rows")
     total = minmax_normalise(diffs.sum(axis=0))  # 𝓘 = [Σ_{h=2}^H D⁽ʰ⁻¹⁾]
     saliency = np.pi / 2 - np.arctan(total)  # I = arccot(𝓘)

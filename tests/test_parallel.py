@@ -1,0 +1,64 @@
+"""Kernels split between the job's threads, and the methods that use them in forked children."""
+
+import os
+import threading
+
+import numpy as np
+import pytest
+
+from tests.meshes import bumpy_sphere
+from workers.geometry.connectivity import unique_edges, vertex_adjacency
+from workers.geometry.height_descriptor import height_descriptor
+from workers.parallel import over_ranges
+from workers.saliency.global_rarity import _pair_distances
+from workers.saliency.local_global import local_saliency
+
+
+@pytest.mark.parametrize(("threads", "count", "min_rows", "ranges"),
+                         [("1", 100, 1, 1), ("2", 100, 1, 2), ("4", 100, 1, 4),
+                          ("4", 100, 30, 3), ("2", 100, 60, 1), ("3", 0, 1, 1)])  # fmt: skip
+def test_every_row_once_in_one_range_per_thread(monkeypatch, threads, count, min_rows, ranges):
+    monkeypatch.setenv("SALIENCE_THREADS", threads)
+    seen = np.zeros(count, dtype=int)
+    calls, names = [], set()
+
+    def kernel(lo, hi):
+        seen[lo:hi] += 1
+        calls.append((lo, hi))
+        names.add(threading.current_thread().name)
+
+    over_ranges(count, kernel, min_rows)
+    assert len(calls) == ranges
+    np.testing.assert_array_equal(seen, 1)
+    if ranges > 1:
+        assert threading.current_thread().name not in names  # ran on the pool's threads
+
+
+def _threaded_kernels(mesh):
+    """Every kernel that runs on over_ranges: global rarity's pair distances, the
+    height descriptor's frames and rasterised maps, local_global's Algorithm 1."""
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    edges = unique_edges(f)
+    desc = height_descriptor(v, f, l_fraction=0.02)
+    dist = _pair_distances(desc, edges[:, 0], desc, edges[:, 1])
+    local = local_saliency(vertex_adjacency(f, len(v))).saliency
+    return {"descriptor": desc, "pair distances": dist, "local saliency": local}
+
+
+def test_threaded_kernels_give_the_same_values_on_one_and_two_threads_and_after_fork(
+        monkeypatch):  # fmt: skip
+    # Job runners fork a child per job. numba's prange loops (GNU OpenMP here) killed
+    # a child forked after its parent had run one: these kernels must survive that.
+    mesh = bumpy_sphere(4)  # 2,562 vertices
+    monkeypatch.setenv("SALIENCE_THREADS", "1")
+    one = _threaded_kernels(mesh)
+    monkeypatch.setenv("SALIENCE_THREADS", "2")
+    two = _threaded_kernels(mesh)
+    for name in one:
+        np.testing.assert_array_equal(one[name], two[name], err_msg=name)
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 only if it computes the same values
+        again = _threaded_kernels(mesh)
+        os._exit(0 if all(np.array_equal(again[k], two[k]) for k in two) else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status

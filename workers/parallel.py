@@ -1,0 +1,45 @@
+"""Split a kernel's rows between the job's threads.
+
+The kernels are numba functions compiled with ``nogil=True`` that fill rows
+``[lo, hi)`` of their output; :func:`over_ranges` cuts the rows into one range per
+thread (``SALIENCE_THREADS``) and runs the ranges at once in Python threads.
+
+numba's own parallel loops (``prange``) are not used. Their threading layer on
+this machine is GNU OpenMP, and a process forked after it has run one OpenMP loop
+is killed when it runs another ("Terminating: fork() called from a process
+already using GNU OpenMP"); job runners fork a child per job. numba's
+``workqueue`` layer hangs in such a child instead, and ``tbb`` does not load here
+(its ``tcmlib`` dependency is not installable).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+from workers.config import job_threads
+
+
+def over_ranges(count: int, kernel: Callable[[int, int], object], min_rows: int = 1) -> None:
+    """Run ``kernel(lo, hi)`` over ``[0, count)`` cut into one range per thread.
+
+    Parameters
+    ----------
+    count : int
+        Number of rows.
+    kernel : callable
+        Processes rows lo … hi − 1; should release the GIL (a nogil numba function).
+    min_rows : int, optional
+        Fewest rows a thread gets: fewer rows run on fewer threads (one below
+        2·min_rows), where a thread would cost more than it saves.
+    """
+    threads = max(1, min(job_threads(), count // max(int(min_rows), 1)))
+    if threads == 1:
+        kernel(0, count)
+        return
+    bounds = [count * t // threads for t in range(threads + 1)]
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda t: kernel(bounds[t], bounds[t + 1]), range(threads)))
+
+
+__all__ = ["over_ranges"]

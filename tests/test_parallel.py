@@ -1,6 +1,7 @@
 """Kernels split between the job's threads, and the methods that use them in forked children."""
 
 import os
+import signal
 import threading
 
 import numpy as np
@@ -10,6 +11,7 @@ from tests.meshes import bumpy_sphere
 from workers.geometry.connectivity import unique_edges, vertex_adjacency
 from workers.geometry.height_descriptor import height_descriptor
 from workers.parallel import over_ranges
+from workers.saliency import get
 from workers.saliency.global_rarity import _pair_distances
 from workers.saliency.local_global import local_saliency
 
@@ -32,6 +34,14 @@ def test_every_row_once_in_one_range_per_thread(monkeypatch, threads, count, min
     np.testing.assert_array_equal(seen, 1)
     if ranges > 1:
         assert threading.current_thread().name not in names  # ran on the pool's threads
+
+
+def _die_in(seconds):
+    """In a forked child: be killed after ``seconds``, so that a hang fails the test
+    instead of stalling it (pytest-timeout's SIGALRM handler would only run between
+    Python bytecodes, never inside a hung native call)."""
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.alarm(seconds)
 
 
 def _threaded_kernels(mesh):
@@ -58,7 +68,24 @@ def test_threaded_kernels_give_the_same_values_on_one_and_two_threads_and_after_
         np.testing.assert_array_equal(one[name], two[name], err_msg=name)
     pid = os.fork()
     if pid == 0:  # the child: exit 0 only if it computes the same values
+        _die_in(120)
         again = _threaded_kernels(mesh)
         os._exit(0 if all(np.array_equal(again[k], two[k]) for k in two) else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status
+
+
+def test_methods_with_threads_or_openmp_run_in_a_child_forked_after_the_parent_ran_them():
+    # scikit-learn's k-means (local_global's pooling, global_rarity's clusters) runs
+    # GNU OpenMP teams unless limited to one thread; a child forked after a team ran
+    # hung in its next one.
+    mesh = bumpy_sphere(4)
+    names = ("global_rarity", "local_global")
+    maps = {n: get(n).compute(mesh, get(n).params()) for n in names}
+    pid = os.fork()
+    if pid == 0:
+        _die_in(120)
+        same = all(np.array_equal(get(n).compute(mesh, get(n).params()), maps[n]) for n in names)
+        os._exit(0 if same else 1)
     _, status = os.waitpid(pid, 0)
     assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status

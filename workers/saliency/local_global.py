@@ -44,6 +44,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
+from threadpoolctl import threadpool_limits
 
 from workers.geometry.connectivity import vertex_adjacency
 from workers.geometry.graph import ball, ball_sizes, coarsen_graphs, ring_max
@@ -466,7 +467,11 @@ def _kmeans_pool(vertices, candidates, k, seed) -> NDArray[np.int64]:
     # not depend on the model's size or placement beyond rounding.
     x = vertices[candidates]
     x = (x - x.mean(axis=0)) / bounding_box_diagonal(vertices)
-    km = KMeans(n_clusters=k, n_init=1, random_state=seed).fit(x)
+    # One OpenMP / BLAS thread: scikit-learn's k-means runs an OpenMP team otherwise,
+    # and a process forked after GNU OpenMP has run a team hangs in its next one (job
+    # runners fork a child per job; tests/test_parallel.py).
+    with threadpool_limits(1):
+        km = KMeans(n_clusters=k, n_init=1, random_state=seed).fit(x)
     return np.unique(candidates[cKDTree(x).query(km.cluster_centers_)[1]])
 
 

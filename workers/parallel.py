@@ -20,6 +20,14 @@ from concurrent.futures import ThreadPoolExecutor
 from workers.config import job_threads
 
 
+def row_ranges(count: int, min_rows: int = 1) -> list[int]:
+    """Bounds of one range of rows per thread: ``[0, …, count]``, at most
+    ``SALIENCE_THREADS`` ranges and none with fewer than ``min_rows`` rows (one range
+    below 2·min_rows)."""
+    threads = max(1, min(job_threads(), count // max(int(min_rows), 1)))
+    return [count * t // threads for t in range(threads + 1)]
+
+
 def over_ranges(count: int, kernel: Callable[[int, int], object], min_rows: int = 1) -> None:
     """Run ``kernel(lo, hi)`` over ``[0, count)`` cut into one range per thread.
 
@@ -33,13 +41,13 @@ def over_ranges(count: int, kernel: Callable[[int, int], object], min_rows: int 
         Fewest rows a thread gets: fewer rows run on fewer threads (one below
         2·min_rows), where a thread would cost more than it saves.
     """
-    threads = max(1, min(job_threads(), count // max(int(min_rows), 1)))
+    bounds = row_ranges(count, min_rows)
+    threads = len(bounds) - 1
     if threads == 1:
         kernel(0, count)
         return
-    bounds = [count * t // threads for t in range(threads + 1)]
     with ThreadPoolExecutor(threads) as pool:
         list(pool.map(lambda t: kernel(bounds[t], bounds[t + 1]), range(threads)))
 
 
-__all__ = ["over_ranges"]
+__all__ = ["over_ranges", "row_ranges"]

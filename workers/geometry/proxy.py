@@ -21,9 +21,9 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from workers.config import job_threads
 from workers.geometry.connectivity import referenced_vertices, vertex_adjacency
 from workers.geometry.measures import face_areas
+from workers.parallel import row_ranges
 
 
 @dataclass(frozen=True)
@@ -228,8 +228,8 @@ def laplacian_smooth(
     degree = np.asarray(a.sum(axis=1)).ravel()
     inv = np.divide(1.0, degree, out=np.zeros_like(degree), where=degree > 0)
     # Ranges of at least 10,000 rows: small meshes (the common case) stay on one thread.
-    threads = max(1, min(job_threads(), len(x) // 10_000))
-    bounds = [len(x) * t // threads for t in range(threads + 1)]
+    bounds = row_ranges(len(x), min_rows=10_000)
+    threads = len(bounds) - 1
     cur, nxt = x, np.empty_like(x)
 
     def rows(t):

@@ -496,3 +496,74 @@ def test_data_uri_gltf_with_texture_loads(tmp_path):
     assert all(b["uri"].startswith("data:") for b in gltf["buffers"])
     loaded = load_mesh(write(tmp_path, files["model.gltf"]), "gltf")
     assert loaded.input.visual.kind == "texture"
+
+
+# --- PLY triangle strips ---------------------------------------------------------------
+
+
+def _grid(w: int, h: int) -> np.ndarray:
+    """Vertices of a w × h grid in the z = 0 plane, row by row."""
+    x, y = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    return np.c_[x.ravel(), y.ravel(), np.zeros(w * h)]
+
+
+def _row_strip(w: int, r: int) -> list[int]:
+    """The strip over grid row r: 2(w − 1) triangles, all facing +z."""
+    strip = []
+    for c in range(w):
+        strip += [(r + 1) * w + c, r * w + c]
+    return strip
+
+
+def _strips_ply(vertices, strips, fmt, colours=None) -> bytes:
+    props = "property float x\nproperty float y\nproperty float z\n"
+    if colours is not None:
+        props += "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+    head = (f"ply\nformat {fmt} 1.0\ncomment element tristrips in a comment\n"
+            f"element vertex {len(vertices)}\n{props}element tristrips {len(strips)}\n"
+            "property list int int vertex_indices\nend_header\n").encode()  # fmt: skip
+    if fmt == "ascii":
+        rows = [" ".join(f"{v:g}" for v in p) + ("" if colours is None else
+                " " + " ".join(str(int(c)) for c in colours[i]))
+                for i, p in enumerate(vertices)]  # fmt: skip
+        rows += [" ".join(str(x) for x in [len(s), *s]) for s in strips]
+        return head + ("\n".join(rows) + "\n").encode()
+    order = "<" if fmt == "binary_little_endian" else ">"
+    fields = [("p", order + "f4", (3,))] + ([("c", "u1", (3,))] if colours is not None else [])
+    vert = np.empty(len(vertices), dtype=fields)
+    vert["p"] = vertices
+    if colours is not None:
+        vert["c"] = colours
+    body = b"".join(np.array([len(s), *s], dtype=order + "i4").tobytes() for s in strips)
+    return head + vert.tobytes() + body
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+def test_ply_triangle_strips_are_read_as_their_triangles(tmp_path, fmt):
+    w, h = 5, 4
+    vertices = _grid(w, h)
+    # Rows 0 and 1 in one strip restarted by -1; row 2 in a strip of its own that
+    # starts with its first vertex twice more, as strip stitching does: two zero-area
+    # triangles that must be dropped and that count for the winding's parity.
+    # Strips of different lengths, which trimesh's binary reader alone cannot read.
+    row2 = _row_strip(w, 2)
+    strips = [_row_strip(w, 0) + [-1] + _row_strip(w, 1), row2[:1] * 2 + row2]
+    colours = np.arange(3 * w * h).reshape(-1, 3) % 256
+    mesh = load_mesh(write(tmp_path, _strips_ply(vertices, strips, fmt, colours)), "ply").input
+    assert len(mesh.faces) == 3 * 2 * (w - 1)  # every cell twice, no join triangle
+    np.testing.assert_allclose(mesh.vertices, vertices)
+    # Each grid cell is covered once, and the strip's alternating winding gives every
+    # triangle the same orientation.
+    assert np.allclose(mesh.face_normals, [0, 0, 1])
+    np.testing.assert_allclose(mesh.area_faces, 0.5)
+    assert mesh.is_winding_consistent
+    assert len({tuple(sorted(f)) for f in mesh.faces.tolist()}) == len(mesh.faces)
+    np.testing.assert_array_equal(mesh.visual.vertex_colors[:, :3], colours)
+
+
+def test_ply_strips_that_cannot_be_read_say_why(tmp_path):
+    vertices = _grid(3, 2)
+    good = _strips_ply(vertices, [_row_strip(3, 0)], "binary_little_endian")
+    expect(tmp_path, good[:-6], "ply", "unparseable_mesh", "tristrips element is truncated")
+    lying = _strips_ply(vertices, [_row_strip(3, 0)], "ascii").replace(b"\n6 3 0", b"\n9 3 0")
+    expect(tmp_path, lying, "ply", "unparseable_mesh", "does not hold its count")

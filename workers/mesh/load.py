@@ -23,6 +23,7 @@ import trimesh
 
 from workers.mesh.errors import MeshError
 from workers.mesh.gltf_container import read_glb
+from workers.mesh.ply_strips import expand_tristrips
 
 #: Formats :func:`load_mesh` reads (the names the door's sniffer returns).
 FORMATS: tuple[str, ...] = ("obj", "ply", "stl", "off", "glb", "gltf")
@@ -110,6 +111,8 @@ def load_mesh(path: str | os.PathLike[str], fmt: str) -> LoadedMesh:
       ``data:`` URIs); a URI naming another file is an ``external_resource``
       error, and such a file is never opened, so an upload cannot make the
       worker read files next to it.
+    - PLY triangle strips (``element tristrips``, ``-1`` restarting a strip) are
+      read as the triangles they draw (:mod:`workers.mesh.ply_strips`).
     - Text formats that are not UTF-8 are read as Latin-1 rather than letting
       trimesh guess the encoding (its guesser is an optional dependency).
     """
@@ -191,6 +194,8 @@ def _prepare_bytes(data: bytes, fmt: str) -> bytes:
                 f"but the file has {len(data)} bytes"
             )
         return _as_utf8(data)
+    if fmt == "ply":
+        return expand_tristrips(data)
     return data
 
 

@@ -13,6 +13,8 @@ import tempfile
 import threading
 from pathlib import Path
 
+from service.gltf_embed import EmbedError, embed_resources
+
 log = logging.getLogger("salience")
 
 
@@ -159,11 +161,11 @@ def cmd_run(args) -> int:
             print(f"salience run: no such file: {path}", file=sys.stderr)
             return 2
     path = paths[0]
-    tmp = tempfile.TemporaryDirectory() if len(paths) > 1 else None
+    tmp = tempfile.TemporaryDirectory()
     try:
         spec = resolve_spec(build_spec(args.spec, args.method, args.param, args.simplifier,
                                        args.lod))
-        if tmp is not None:  # several frame files: one zip, as the HTTP API stores them
+        if len(paths) > 1:  # several frame files: one zip, as the HTTP API stores them
             from service.frames import pack_frames
 
             path = Path(tmp.name) / "frames.zip"
@@ -172,11 +174,14 @@ def cmd_run(args) -> int:
         else:
             with open(path, "rb") as fh:
                 fmt = args.format or formats.detect_format(path.name, fh.read(4096))
+            path = _self_contained(path, fmt, Path(tmp.name))
         formats.check_complete(path, fmt)
     except SpecError as exc:
+        tmp.cleanup()
         print(f"salience run: invalid spec: {exc}", file=sys.stderr)
         return 2
-    except (formats.UnsupportedFormat, formats.MalformedUpload) as exc:
+    except (formats.UnsupportedFormat, formats.MalformedUpload, EmbedError) as exc:
+        tmp.cleanup()
         print(f"salience run: {exc}", file=sys.stderr)
         return 2
     bar = _Bar(not args.quiet)
@@ -187,13 +192,24 @@ def cmd_run(args) -> int:
         print(f"salience run: {exc.code}: {exc.message}", file=sys.stderr)
         return 1
     finally:
-        if tmp is not None:
-            tmp.cleanup()
+        tmp.cleanup()
     bar.close()
     total = sum(result.timings.values())
     print(json.dumps({"output": str(Path(args.output).resolve()), "artifacts": result.artifacts,
                       "timings_s": result.timings, "total_s": round(total, 3)}, indent=2))
     return 0
+
+
+def _self_contained(path: Path, fmt: str, folder: Path) -> Path:
+    """``path``, or for a .gltf naming files beside it a copy with them embedded."""
+    if fmt != "gltf":
+        return path
+    embedded = embed_resources(path)
+    if embedded is None:
+        return path
+    out = folder / path.name
+    out.write_bytes(embedded)
+    return out
 
 
 def _client(args):
@@ -206,7 +222,13 @@ def _client(args):
 def cmd_submit(args) -> int:
     spec = build_spec(args.spec, args.method, args.param, args.simplifier, args.lod)
     paths = [Path(m) for m in args.mesh]
-    with _client(args) as client:
+    with tempfile.TemporaryDirectory() as tmp, _client(args) as client:
+        if len(paths) == 1 and paths[0].suffix.lower() == ".gltf":
+            try:
+                paths = [_self_contained(paths[0], "gltf", Path(tmp))]
+            except EmbedError as exc:
+                print(f"salience submit: {exc}", file=sys.stderr)
+                return 2
         handles = [open(p, "rb") for p in paths]
         try:
             r = client.post("/v1/jobs", files=[("file", (p.name, fh))

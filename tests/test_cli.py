@@ -7,6 +7,8 @@ import subprocess
 import sys
 
 import numpy as np
+import trimesh
+from PIL import Image
 
 from service.cli import build_spec
 from tests.conftest import ROOT
@@ -51,3 +53,45 @@ def test_build_spec_shorthands(tmp_path):
     assert build_spec(None, ["lee2005"], ["lee2005.scales=[2]", "normalisation=minmax"]) == {
         "methods": {"lee2005": {"scales": [2], "normalisation": "minmax"}}}
     assert build_spec(None, None, None) == {}
+
+
+def _gltf_with_files(folder, mesh):
+    """``mesh`` written as a .gltf with its buffer and texture as files beside it."""
+    files = trimesh.exchange.gltf.export_gltf(trimesh.Scene(mesh))
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    return folder / "model.gltf"
+
+
+def test_run_embeds_the_files_a_gltf_names_beside_it(tmp_path):
+    mesh = bumpy_sphere(2)
+    uv = np.c_[mesh.vertices[:, 0] * 0.5 + 0.5, mesh.vertices[:, 1] * 0.5 + 0.5]
+    pixels = np.zeros((4, 4, 3), dtype=np.uint8)
+    pixels[..., 0] = 255  # a red texture: the render shows whether it was read
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(pixels))
+    gltf = _gltf_with_files(tmp_path, mesh)
+    doc = json.loads(gltf.read_text())
+    uris = [x["uri"] for k in ("buffers", "images") for x in doc.get(k, []) if "uri" in x]
+    assert uris and not any(u.startswith("data:") for u in uris)  # really external files
+    out = tmp_path / "out"
+    r = _run("run", str(gltf), "-m", "lee2005", "-o", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    thumb = np.asarray(Image.open(out / "thumbnail.png").convert("RGBA")).reshape(-1, 4)
+    shaded = thumb[thumb[:, 3] > 0, :3].astype(int)  # the mesh's pixels, not the background
+    assert len(shaded) > 100 and (shaded[:, 0] > 2 * shaded[:, 1]).mean() > 0.9
+    assert len(list(tmp_path.glob("*.gltf"))) == 1  # the user's folder is left as it was
+
+
+def test_run_refuses_gltf_files_it_cannot_embed(tmp_path):
+    gltf = _gltf_with_files(tmp_path, bumpy_sphere(1))
+    doc = json.loads(gltf.read_text())
+    bin_name = doc["buffers"][0]["uri"]
+    (tmp_path / bin_name).unlink()
+    r = _run("run", str(gltf), "-m", "lee2005", "-o", str(tmp_path / "o"), "-q")
+    assert r.returncode == 2 and "buffers[0]" in r.stderr and "not a file beside" in r.stderr
+    for uri, words in (("../x.bin", "outside the glTF's folder"),
+                       ("https://example.com/x.bin", "only files beside")):  # fmt: skip
+        doc["buffers"][0]["uri"] = uri
+        gltf.write_text(json.dumps(doc))
+        r = _run("run", str(gltf), "-m", "lee2005", "-o", str(tmp_path / "o"), "-q")
+        assert r.returncode == 2 and words in r.stderr, r.stderr

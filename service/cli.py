@@ -186,7 +186,9 @@ def cmd_run(args) -> int:
         return 2
     bar = _Bar(not args.quiet)
     try:
-        result = run_pipeline(path, fmt, spec, args.output, bar)
+        # An OBJ's material library and textures are read from beside it.
+        resources = paths[0].parent if fmt == "obj" and len(paths) == 1 else None
+        result = run_pipeline(path, fmt, spec, args.output, bar, resources)
     except MeshError as exc:
         bar.close()
         print(f"salience run: {exc.code}: {exc.message}", file=sys.stderr)

@@ -63,23 +63,41 @@ def _gltf_with_files(folder, mesh):
     return folder / "model.gltf"
 
 
-def test_run_embeds_the_files_a_gltf_names_beside_it(tmp_path):
-    mesh = bumpy_sphere(2)
+def _red_textured(mesh):
     uv = np.c_[mesh.vertices[:, 0] * 0.5 + 0.5, mesh.vertices[:, 1] * 0.5 + 0.5]
     pixels = np.zeros((4, 4, 3), dtype=np.uint8)
-    pixels[..., 0] = 255  # a red texture: the render shows whether it was read
+    pixels[..., 0] = 255  # a red texture: the thumbnail shows whether it was read
     mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(pixels))
-    gltf = _gltf_with_files(tmp_path, mesh)
+    return mesh
+
+
+def _thumbnail_is_red(out) -> bool:
+    thumb = np.asarray(Image.open(out / "thumbnail.png").convert("RGBA")).reshape(-1, 4)
+    shaded = thumb[thumb[:, 3] > 0, :3].astype(int)  # the mesh's pixels, not the background
+    return len(shaded) > 100 and (shaded[:, 0] > 2 * shaded[:, 1]).mean() > 0.9
+
+
+def test_run_embeds_the_files_a_gltf_names_beside_it(tmp_path):
+    gltf = _gltf_with_files(tmp_path, _red_textured(bumpy_sphere(2)))
     doc = json.loads(gltf.read_text())
     uris = [x["uri"] for k in ("buffers", "images") for x in doc.get(k, []) if "uri" in x]
     assert uris and not any(u.startswith("data:") for u in uris)  # really external files
     out = tmp_path / "out"
     r = _run("run", str(gltf), "-m", "lee2005", "-o", str(out), "-q")
     assert r.returncode == 0, r.stderr
-    thumb = np.asarray(Image.open(out / "thumbnail.png").convert("RGBA")).reshape(-1, 4)
-    shaded = thumb[thumb[:, 3] > 0, :3].astype(int)  # the mesh's pixels, not the background
-    assert len(shaded) > 100 and (shaded[:, 0] > 2 * shaded[:, 1]).mean() > 0.9
+    assert _thumbnail_is_red(out)
     assert len(list(tmp_path.glob("*.gltf"))) == 1  # the user's folder is left as it was
+
+
+def test_run_reads_an_obj_material_library_and_texture_beside_it(tmp_path):
+    folder = tmp_path / "model"
+    folder.mkdir()
+    _red_textured(bumpy_sphere(2)).export(folder / "bump.obj")
+    assert list(folder.glob("*.mtl")) and list(folder.glob("*.png"))
+    out = tmp_path / "out"
+    r = _run("run", str(folder / "bump.obj"), "-m", "lee2005", "-o", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    assert _thumbnail_is_red(out)
 
 
 def test_run_refuses_gltf_files_it_cannot_embed(tmp_path):

@@ -58,8 +58,12 @@ def run_pipeline(
     spec: ResolvedSpec,
     out_dir: str | Path,
     progress: Progress = null_progress,
+    resources: str | Path | None = None,
 ) -> PipelineResult:
     """Compute every requested saliency map of one mesh and write the artifacts.
+
+    ``resources`` is the folder an OBJ's material library and textures are read
+    from (the command line's; see :func:`workers.mesh.load.load_mesh`).
 
     Raises :class:`workers.mesh.errors.MeshError` for input that cannot be used; the
     message says what is wrong with it.
@@ -76,7 +80,7 @@ def run_pipeline(
 
     progress(0.0, "load")
     with timer.stage("load"):
-        loaded = load_mesh(input_path, input_format)
+        loaded = load_mesh(input_path, input_format, resources)
     progress(_LOAD, "repair")
     with timer.stage("repair"):
         surface = prepare_surface(loaded.input)

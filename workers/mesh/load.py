@@ -66,7 +66,9 @@ class LoadedMesh:
         }
 
 
-def load_mesh(path: str | os.PathLike[str], fmt: str) -> LoadedMesh:
+def load_mesh(
+    path: str | os.PathLike[str], fmt: str, resources: str | os.PathLike[str] | None = None
+) -> LoadedMesh:
     """Read a mesh file as one triangle mesh in the file's vertex order.
 
     Parameters
@@ -76,6 +78,10 @@ def load_mesh(path: str | os.PathLike[str], fmt: str) -> LoadedMesh:
     fmt : str
         One of :data:`FORMATS` (the door's sniffer decided it; the extension of
         ``path`` is ignored because blob stores name files by id).
+    resources : path-like, optional
+        Folder an OBJ's ``mtllib`` and its textures are read from. The command
+        line passes the OBJ's own folder; the service never does (an upload is
+        one file, and a worker opens nothing beside it).
 
     Returns
     -------
@@ -98,7 +104,8 @@ def load_mesh(path: str | os.PathLike[str], fmt: str) -> LoadedMesh:
     - OBJ: trimesh keeps one vertex per distinct (position, UV, normal) tuple
       and drops vertices no face uses, so the "input order" is trimesh's, which
       for an OBJ without ``vt``/``vn`` is the file's order minus unused ``v``
-      lines. ``mtllib`` files are not read (an upload is a single file).
+      lines. ``mtllib`` files are read only from ``resources`` (the same
+      vertices and faces either way; with them the texture comes along).
     - Scenes (glTF/GLB with several nodes or meshes, OBJ with several
       materials): every mesh instance is transformed by its node's world
       transform and the instances are concatenated in trimesh's scene order.
@@ -133,8 +140,11 @@ def load_mesh(path: str | os.PathLike[str], fmt: str) -> LoadedMesh:
     with _parser_guard(label):
         if fmt in ("glb", "gltf"):
             _check_gltf_json(_gltf_json(data, fmt), label)
+        resolver = None
+        if resources is not None and fmt == "obj":
+            resolver = trimesh.resolvers.FilePathResolver(os.fspath(resources))
         loaded = trimesh.load(
-            io.BytesIO(_prepare_bytes(data, fmt)), file_type=fmt, process=False, resolver=None
+            io.BytesIO(_prepare_bytes(data, fmt)), file_type=fmt, process=False, resolver=resolver
         )
         mesh, n_meshes, notes = _single_mesh(loaded, label)
     _check_mesh(mesh, label)

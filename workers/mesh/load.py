@@ -104,8 +104,8 @@ def load_mesh(
     - OBJ: trimesh keeps one vertex per distinct (position, UV, normal) tuple
       and drops vertices no face uses, so the "input order" is trimesh's, which
       for an OBJ without ``vt``/``vn`` is the file's order minus unused ``v``
-      lines. ``mtllib`` files are read only from ``resources`` (the same
-      vertices and faces either way; with them the texture comes along).
+      lines. ``mtllib`` files and their textures are read only from
+      ``resources``; a missing one is skipped as trimesh skips it.
     - Scenes (glTF/GLB with several nodes or meshes, OBJ with several
       materials): every mesh instance is transformed by its node's world
       transform and the instances are concatenated in trimesh's scene order.

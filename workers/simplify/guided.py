@@ -310,6 +310,17 @@ def simplify_blended(
     bounding-box diagonal, and divide our area-weighted quadric error by the
     mean face area so it is a sum of squared plane distances like QSlim's
     unweighted quadrics, so that μ has the same meaning on every mesh.
+
+    Resolution (measured, Lee 2005 maps, ratios to fast-simplification's global
+    Hausdorff mean / salient-region error): μ·s is a constant while q shrinks
+    with the edge length, so on a fine mesh the first collapses are ordered by
+    saliency alone and the least salient regions are coarsened first. Mild
+    reductions of dense meshes therefore cost global error: nefertiti (100K
+    faces) 1.46 / 0.01 at 50 % of the faces, 1.17 / 0.45 at 20 %, 0.82 / 0.72 at
+    5 %; igea Loop-subdivided (1.07M) 1.63 / 0.49 at 10 % (1.60 without the
+    engine's sweeps), midpoint-subdivided 1.31 / 0.43; at 5 % and 1 % the ratios
+    fall to 1.09 and 0.48 there. A smaller ``mu`` moves that crossover to finer
+    levels; the default stays the paper's.
     """
     return _blended_chain(mesh, saliency, [target_faces], params, progress)[0]
 

@@ -113,3 +113,13 @@ def test_run_refuses_gltf_files_it_cannot_embed(tmp_path):
         gltf.write_text(json.dumps(doc))
         r = _run("run", str(gltf), "-m", "lee2005", "-o", str(tmp_path / "o"), "-q")
         assert r.returncode == 2 and words in r.stderr, r.stderr
+
+
+def test_submit_uploads_a_gltf_with_the_files_beside_it_embedded(tmp_path, embedded):
+    gltf = _gltf_with_files(tmp_path, _red_textured(bumpy_sphere(2)))
+    out = tmp_path / "out"
+    r = _run("submit", str(gltf), "-m", "lee2005", "--wait", "-q", "-o", str(out),
+             "--server", embedded.base)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["status"] == "succeeded"
+    assert _thumbnail_is_red(out)

@@ -4,6 +4,7 @@ it never runs a saliency method itself."""
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import json
 import logging
 import time
@@ -113,7 +114,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "file": {"type": "array", "items": {"type": "string", "format": "binary"},
                          "description": "The mesh: " + ", ".join(formats.EXTENSIONS) +
                          ". Several 'file' parts are the frames of one animation (same "
-                         "connectivity, ordered by natural sort of their names)."},
+                         "connectivity, ordered by natural sort of their names), or one "
+                         ".gltf and the .bin and image files its buffers and images name "
+                         "(matched by file name; embedded before the job is stored)."},
                 "spec": {"type": "string", "description": "JSON job spec (JobSpec schema)",
                          "contentMediaType": "application/json"},
             }}}}}},
@@ -141,7 +144,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             except SpecError as exc:
                 raise ApiError(422, "invalid_spec", str(exc),
                                field=f"spec.{exc.field}" if exc.field else "spec") from None
-            if len(got.files) > 1:  # the frames of an animation: stored as one zip
+            if any(x.format == upload.RESOURCE for x in got.files):  # a .gltf and its files
+                f, temp = await run_in_threadpool(_embed_gltf_parts, ctx, got.files)
+            elif len(got.files) > 1:  # the frames of an animation: stored as one zip
                 f, temp = await run_in_threadpool(_pack_frames, ctx, got.files)
             try:
                 if f.size > _INLINE_CHECK_BYTES:
@@ -267,6 +272,39 @@ def _pack_frames(ctx: Context, files: list[upload.ReceivedFile]):
     name = f"{files[0].filename} (+{len(files) - 1} frames)"
     return upload.ReceivedFile(filename=name, path=packed, size=size, sha256=sha,
                                format="zip"), packed
+
+
+def _embed_gltf_parts(ctx: Context, files: list[upload.ReceivedFile]):
+    """A .gltf uploaded with the buffers and images it names → one self-contained glTF."""
+    from service.gltf_embed import EmbedError, embed_from_parts
+
+    resources = [f for f in files if f.format == upload.RESOURCE]
+    meshes = [f for f in files if f.format != upload.RESOURCE]
+    if len(meshes) != 1 or meshes[0].format != "gltf":
+        raise ApiError(415, "unsupported_format",
+                       f"{resources[0].filename!r} is not a mesh; .bin and image files are "
+                       "accepted only as further parts beside the one .gltf that names them",
+                       field="file")  # fmt: skip
+    names = [f.filename for f in resources]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise ApiError(422, "invalid_request", f"two uploaded files are both named {dup!r}",
+                       field="file")  # fmt: skip
+    gltf = meshes[0]
+    try:
+        data, unused = embed_from_parts(gltf.path.read_bytes(),
+                                        {f.filename: f.path for f in resources})  # fmt: skip
+    except EmbedError as exc:
+        raise ApiError(422, "malformed_mesh", f"glTF {exc}", field="file") from None
+    if unused:
+        raise ApiError(422, "invalid_request",
+                       f"uploaded file(s) {', '.join(map(repr, unused))} are not named by "
+                       f"{gltf.filename!r}'s buffers or images", field="file")  # fmt: skip
+    packed = ctx.blobs.new_temp(".gltf")
+    packed.write_bytes(data)
+    sha = hashlib.sha256(data).hexdigest()
+    return upload.ReceivedFile(filename=gltf.filename, path=packed, size=len(data), sha256=sha,
+                               format="gltf"), packed  # fmt: skip
 
 
 def _submit(ctx: Context, owner, f: upload.ReceivedFile, path, spec) -> dict:

@@ -13,7 +13,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from service.gltf_embed import EmbedError, embed_resources
+from service.gltf_embed import EmbedError, embed_from_folder
 
 log = logging.getLogger("salience")
 
@@ -206,7 +206,7 @@ def _self_contained(path: Path, fmt: str, folder: Path) -> Path:
     """``path``, or for a .gltf naming files beside it a copy with them embedded."""
     if fmt != "gltf":
         return path
-    embedded = embed_resources(path)
+    embedded = embed_from_folder(path)
     if embedded is None:
         return path
     out = folder / path.name

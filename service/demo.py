@@ -18,6 +18,7 @@ from pydantic import BaseModel, Field
 
 from service import formats
 from service.auth import authenticate
+from service.gltf_embed import RESOURCE_SUFFIXES
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 #: Where ``npm ci`` installs three.js (the repository root's node_modules).
@@ -62,13 +63,16 @@ def colormap_list() -> ColormapList:
 
 def install(app: FastAPI) -> None:
     """Add ``/`` (the page), ``/static``, ``/vendor/three`` and ``GET /v1/colormaps``."""
-    accept = html.escape(",".join(formats.EXTENSIONS))
+    shown = html.escape(",".join(formats.EXTENSIONS))
+    # The picker also takes the files a .gltf names (service.gltf_embed).
+    accept = html.escape(",".join((*formats.EXTENSIONS, *RESOURCE_SUFFIXES)))
 
     @app.get("/", include_in_schema=False, response_class=HTMLResponse)
     def index():
         # Read per request (it is small) so that edits show without a restart; the file
         # picker's accept list comes from the door's format table, not a copy.
-        page = (STATIC_DIR / "index.html").read_text().replace("{{ACCEPT}}", accept)
+        page = (STATIC_DIR / "index.html").read_text()
+        page = page.replace("{{ACCEPT}}", accept).replace("{{FORMATS}}", shown)
         return HTMLResponse(page, headers={"Cache-Control": "no-cache"})
 
     # Behind the API key like the rest of /v1; the page itself and its files are not.

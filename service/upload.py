@@ -16,8 +16,11 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 
 from service import formats
 from service.errors import ApiError
+from service.gltf_embed import RESOURCE_SUFFIXES
 
 FILE_FIELD = "file"
+#: ``ReceivedFile.format`` of a part that is not a mesh but may be a glTF's buffer or image.
+RESOURCE = "resource"
 TEXT_FIELDS = ("spec",)
 _MAX_TEXT = 1 << 20
 _SNIFF = 4096
@@ -128,6 +131,11 @@ class _Collector:
             self._current.format = formats.detect_format(self._current.filename,
                                                          bytes(self._head))
         except formats.UnsupportedFormat as exc:
+            if self._current.filename.lower().endswith(RESOURCE_SUFFIXES):
+                # A .bin or image may be a file that an uploaded .gltf names; the
+                # door decides once it has every part (service.app).
+                self._current.format = RESOURCE
+                return
             raise ApiError(415, "unsupported_format", str(exc), field=FILE_FIELD) from None
         except formats.MalformedUpload as exc:
             raise ApiError(422, "malformed_mesh", str(exc), field=FILE_FIELD) from None

@@ -110,10 +110,13 @@ def open_demo(page, base: str) -> None:
     page.wait_for_selector("body[data-ready='1']", timeout=15_000)
 
 
-def upload(page, data: bytes, name: str = "bumpy.obj") -> dict:
-    """Drop a file into the picker, wait for its job, return the job as the API has it."""
+def upload(page, data: bytes | dict[str, bytes], name: str = "bumpy.obj") -> dict:
+    """Drop a file (or several, ``{name: bytes}``) into the picker, wait for the job,
+    return the job as the API has it."""
     page.evaluate("document.body.dataset.jobStatus = ''")
-    page.set_input_files("#file", files=[{"name": name, "mimeType": "model/obj", "buffer": data}])
+    files = data if isinstance(data, dict) else {name: data}
+    page.set_input_files("#file", files=[{"name": n, "mimeType": "application/octet-stream",
+                                          "buffer": d} for n, d in files.items()])  # fmt: skip
     page.wait_for_selector(
         "body[data-job-status='succeeded'], body[data-job-status='failed']", timeout=JOB_TIMEOUT_MS
     )
@@ -221,6 +224,18 @@ def test_upload_shows_saliency_and_colormap_switch_recolours(page, server, mesh_
     report = json.loads(Path(dl.value.path()).read_text())
     assert report["spec"]["methods"]["lee2005"]["scales"] == [2.0, 3.0, 4.0, 5.0, 6.0]
     assert_same_origin(page, server.base)
+
+
+def test_a_gltf_with_its_bin_files_uploads_together(page, server, tmp_path):
+    import trimesh
+
+    files = trimesh.exchange.gltf.export_gltf(trimesh.Scene(bumpy_sphere()))
+    assert any(name.endswith(".bin") for name in files)  # buffers are separate files
+    open_demo(page, server.base)
+    job = upload(page, files)
+    assert job["input"]["format"] == "gltf" and job["input"]["name"] == "model.gltf"
+    wait_view(page, "lee2005 heat 0 single")
+    assert_shows_model(shot(page, tmp_path, "12-gltf-with-bin.png"), background(page))
 
 
 def test_changed_parameters_give_a_different_map(page, server, mesh_obj, tmp_path):
@@ -390,7 +405,10 @@ def test_page_and_vendor_routes(client):
 
     page = client.get("/")
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
-    assert f'accept="{",".join(formats.EXTENSIONS)}"' in page.text
+    from service.gltf_embed import RESOURCE_SUFFIXES
+
+    assert f'accept="{",".join((*formats.EXTENSIONS, *RESOURCE_SUFFIXES))}"' in page.text
+    assert ",".join(formats.EXTENSIONS) + ";" in page.text  # what the drop box lists
     assert client.get("/static/app.js").headers["content-type"].startswith("text/javascript")
     if (ROOT / "node_modules" / "three" / "build" / "three.module.js").exists():
         assert client.get("/vendor/three/build/three.module.js").status_code == 200

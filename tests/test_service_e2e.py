@@ -345,3 +345,37 @@ def test_lods_over_http(embedded, tmp_path):
     assert_all_valid(paths)
     simplifiers = embedded.http.get("/v1/simplifiers").json()["simplifiers"]
     assert {"qem", "saliency_weighted"} <= {s["name"] for s in simplifiers}
+
+
+def _separate_gltf(mesh: trimesh.Trimesh) -> dict[str, bytes]:
+    """``mesh`` as a .gltf and the .bin files its buffers name (trimesh's export)."""
+    files = trimesh.exchange.gltf.export_gltf(trimesh.Scene(mesh))
+    assert len(files) > 1 and all(not u["uri"].startswith("data:")
+                                  for u in json.loads(files["model.gltf"])["buffers"])
+    return files
+
+
+def test_gltf_uploaded_with_the_files_it_names(embedded):
+    mesh = sphere(2)
+    files = _separate_gltf(mesh)
+    parts = [("file", (name, data)) for name, data in files.items()]
+    r = embedded.http.post("/v1/jobs", files=parts, data={"spec": json.dumps({"cache": False})})
+    assert r.status_code == 202, r.text
+    assert r.json()["input"]["format"] == "gltf"
+    job = embedded.wait(r.json()["id"])
+    assert job["status"] == "succeeded", job
+    assert job["stats"]["input_vertices"] == len(mesh.vertices)
+
+    def post(named):
+        return embedded.http.post("/v1/jobs", files=[("file", x) for x in named])
+
+    bins = [n for n in files if n.endswith(".bin")]
+    # A buffer's file left out: the glTF still names it, and the door says so.
+    r = post([(n, d) for n, d in files.items() if n != bins[0]])
+    assert r.status_code == 422 and bins[0] in r.json()["error"]["message"], r.text
+    # A file no URI names, or a .bin without any glTF.
+    r = post([*files.items(), ("stray.png", b"\x89PNG\r\n\x1a\n")])
+    assert r.status_code == 422 and "'stray.png'" in r.json()["error"]["message"], r.text
+    assert r.json()["error"]["code"] == "invalid_request"
+    r = post([(bins[0], files[bins[0]])])
+    assert r.status_code == 415 and "beside the one .gltf" in r.json()["error"]["message"]

@@ -100,7 +100,7 @@ const viewer = import("./viewer.js").then(
 // --- forms -------------------------------------------------------------------------
 
 const state = { methods: [], methodForms: {}, colormaps: {}, simplifiers: [], simplifierForm: null,
-  file: null, jobId: null, watch: 0, job: null };
+  files: null, jobId: null, watch: 0, job: null };
 
 async function init() {
   showError(null);
@@ -216,13 +216,17 @@ function buildSpec() {
 
 // --- jobs --------------------------------------------------------------------------
 
-async function submit(file) {
-  state.file = file;
+// One model, or several files in one upload: a .gltf with the .bin and image files it
+// names, or the frames of an animation (the API tells them apart).
+async function submit(files) {
+  files = Array.from(files);
+  state.files = files;
   $("#rerun").disabled = false;
   showError(null);
-  setStatus(`Uploading ${file.name}…`, 0);
+  const more = files.length > 1 ? ` and ${files.length - 1} more` : "";
+  setStatus(`Uploading ${files[0].name}${more}…`, 0);
   const form = new FormData();
-  form.append("file", file, file.name);
+  for (const file of files) form.append("file", file, file.name);
   form.append("spec", JSON.stringify(buildSpec()));
   let job;
   try {
@@ -427,7 +431,7 @@ async function setLevel() {
 
 function wire() {
   const drop = $("#drop");
-  $("#file").onchange = (e) => e.target.files[0] && submit(e.target.files[0]);
+  $("#file").onchange = (e) => e.target.files.length && submit(e.target.files);
   // The whole page takes a dropped file: a drop that missed the box would otherwise make
   // the browser navigate away to the file.
   document.addEventListener("dragover", (e) => { e.preventDefault(); drop.classList.add("over"); });
@@ -435,10 +439,10 @@ function wire() {
   document.addEventListener("drop", (e) => {
     e.preventDefault();
     drop.classList.remove("over");
-    if (!$("#file").disabled && e.dataTransfer.files[0]) submit(e.dataTransfer.files[0]);
+    if (!$("#file").disabled && e.dataTransfer.files.length) submit(e.dataTransfer.files);
   });
-  $("#sample").onclick = () => submit(sampleFile());
-  $("#rerun").onclick = () => state.file && submit(state.file);
+  $("#sample").onclick = () => submit([sampleFile()]);
+  $("#rerun").onclick = () => state.files && submit(state.files);
   $("#cancel").onclick = cancel;
   $("#key-form").onsubmit = (e) => {
     e.preventDefault();

@@ -107,8 +107,9 @@ def test_run_refuses_gltf_files_it_cannot_embed(tmp_path):
     (tmp_path / bin_name).unlink()
     r = _run("run", str(gltf), "-m", "lee2005", "-o", str(tmp_path / "o"), "-q")
     assert r.returncode == 2 and "buffers[0]" in r.stderr and "not a file beside" in r.stderr
-    for uri, words in (("../x.bin", "outside the glTF's folder"),
-                       ("https://example.com/x.bin", "only files beside")):  # fmt: skip
+    refusals = {"../x.bin": "outside the glTF's folder",
+                "https://example.com/x.bin": "only files that come with the glTF"}
+    for uri, words in refusals.items():
         doc["buffers"][0]["uri"] = uri
         gltf.write_text(json.dumps(doc))
         r = _run("run", str(gltf), "-m", "lee2005", "-o", str(tmp_path / "o"), "-q")

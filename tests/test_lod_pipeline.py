@@ -74,7 +74,19 @@ def test_error_report_per_level(lod_run):
     assert [lv["level"] for lv in levels] == [1, 2, 3]
     means = [lv["hausdorff"]["mean"] for lv in levels]
     assert all(m > 0 for m in means) and means == sorted(means)  # coarser → larger error
+    assert all(lv["notes"] == [] for lv in levels)
     assert result.stats["lods"] == levels
+
+
+def test_a_qem_level_that_needed_the_engine_says_so(tmp_path):
+    path = tmp_path / "cylinder.ply"
+    path.write_bytes(encode(trimesh.creation.cylinder(radius=1, height=3, sections=128), "ply"))
+    spec = resolve_spec({"methods": ["lee2005"], "lods": [0.2],
+                         "simplifier": {"name": "qem", "saliency": "lee2005"}})  # fmt: skip
+    run_pipeline(path, "ply", spec, tmp_path / "out")
+    level = json.loads((tmp_path / "out" / "report.json").read_text())["lods"][0]
+    assert abs(level["faces"] - level["target_faces"]) <= 2
+    assert len(level["notes"]) == 1 and "fast-simplification stopped" in level["notes"][0]
 
 
 def test_lod_spec_validation():

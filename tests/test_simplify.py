@@ -115,6 +115,27 @@ def test_open_mesh_keeps_its_boundary_and_components():
         assert np.allclose(rim_z, 0.5, atol=0.01)
 
 
+def test_qem_meets_the_target_where_fast_simplification_stops_short():
+    import fast_simplification
+
+    # A cylinder's fan caps and long side quads: fast-simplification removes nothing.
+    mesh = trimesh.creation.cylinder(radius=1, height=3, sections=256)
+    _, alone = fast_simplification.simplify(mesh.vertices, mesh.faces, target_count=204)
+    assert len(alone) == len(mesh.faces)
+    qem = get("qem")
+    for target in (512, 204, 51):
+        lod = qem.simplify(mesh, np.linspace(0, 1, len(mesh.vertices)), target, None,
+                           null_progress)  # fmt: skip
+        assert abs(len(lod.faces) - target) <= max(0.01 * target, 2)
+        _check_output(lod, len(mesh.vertices))
+        out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
+        assert out.is_watertight and out.is_winding_consistent
+        assert len(lod.notes) == 1 and f"stopped at {len(mesh.faces)} faces" in lod.notes[0]
+    # Where fast-simplification reaches the target, it alone makes the LOD.
+    sphere = bumpy_sphere(3)
+    assert qem.simplify(sphere, None, 300, None, null_progress).notes == []
+
+
 @pytest.mark.parametrize("sweeps", [False, True], ids=["greedy", "sweeps"])
 def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump, sweeps, monkeypatch):
     if sweeps:  # the sweep phase (which large levels take) alone, for the whole level

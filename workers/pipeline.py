@@ -351,6 +351,7 @@ def build_lods(
                     "render_ssim": image_error(lod_mesh),
                     # None: no attribute seams to keep, or a simplifier that cannot
                     "seams_kept": level.seams_kept,
+                    "notes": list(level.notes),
                 }
             )
         combine_lods(

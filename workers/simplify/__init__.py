@@ -20,7 +20,7 @@ Registered: ``qem`` (fast-simplification, the baseline), ``saliency_weighted``
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydantic import BaseModel
@@ -46,6 +46,8 @@ class SimplifiedMesh:
         Each output corner's wedge (attribute copy), when wedges were passed in.
     seams_kept : bool or None
         With wedges: whether every attribute seam was kept down to this level.
+    notes : list of str
+        What the simplifier did that a user should know (reported with the LOD).
     """
 
     vertices: np.ndarray
@@ -54,6 +56,7 @@ class SimplifiedMesh:
     source: np.ndarray
     wedges: np.ndarray | None = None
     seams_kept: bool | None = None
+    notes: list[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True)

@@ -72,6 +72,15 @@ def simplify(
     manifold input manifold. ``source`` comes from its collapse
     history (``[i0, i1]``: i1 merged into i0); a vertex's carried saliency is the
     mean over the input vertices merged into it.
+
+    Targets: fast-simplification's passes stop after 100 thresholds or when no
+    collapse passes its own tests, and on some meshes that is far above the
+    target (the CAD part ``featuretype.STL`` of trimesh's test models, 3,476
+    faces: it stops at 1,202 faces for a target of 695, 1,158 for 174, at any
+    ``aggressiveness`` and scale). When its result has more than 1 % more faces
+    than the target, the shared engine (:mod:`workers.simplify.engine`) goes on
+    from there with plain quadrics (unit weights, no saliency in the key) to the
+    target, and the LOD's report says so in its ``notes``.
     """
     params = params or Params()
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
@@ -120,13 +129,32 @@ def simplify(
         total = np.bincount(cluster[ok], weights=s[ok], minlength=len(points))
         count = np.bincount(cluster[ok], minlength=len(points))
         sal = np.where(count > 0, total / np.maximum(count, 1), s[np.maximum(survivors, 0)])
-    progress(1.0, "qem")
-    return SimplifiedMesh(
+    out = SimplifiedMesh(
         vertices=np.asarray(points, dtype=np.float64),
         faces=np.asarray(out_faces, dtype=np.int64).reshape(-1, 3),
         saliency=np.clip(sal, 0.0, 1.0),
         source=survivors.astype(np.int64),
     )
+    if len(out.faces) > _TARGET_SLACK * target:
+        out = _finish_with_engine(out, target, progress)
+    progress(1.0, "qem")
+    return out
+
+
+# fast-simplification's result counts as on target up to this factor above it.
+_TARGET_SLACK = 1.01
+
+
+def _finish_with_engine(lod: SimplifiedMesh, target: int, progress: Progress) -> SimplifiedMesh:
+    """Plain QEM (the shared engine, unit weights) from where fast-simplification stopped."""
+    from workers.simplify.engine import FLIP_COS, collapse
+
+    stopped = len(lod.faces)
+    progress(0.9, f"qem: fast-simplification stopped at {stopped} faces; finishing")
+    r = collapse(lod.vertices, lod.faces, [target], saliency=lod.saliency, flip_cos=FLIP_COS)[0]
+    note = (f"fast-simplification stopped at {stopped} faces (target {target}); the "
+            f"engine's plain QEM removed the rest, to {len(r.faces)}")  # fmt: skip
+    return SimplifiedMesh(r.vertices, r.faces, r.saliency, lod.source[r.source], notes=[note])
 
 
 SIMPLIFIER = register(

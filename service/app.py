@@ -281,9 +281,11 @@ def _embed_gltf_parts(ctx: Context, files: list[upload.ReceivedFile]):
     resources = [f for f in files if f.format == upload.RESOURCE]
     meshes = [f for f in files if f.format != upload.RESOURCE]
     if len(meshes) != 1 or meshes[0].format != "gltf":
+        meshes_are = ", ".join(formats.EXTENSIONS)
         raise ApiError(415, "unsupported_format",
-                       f"{resources[0].filename!r} is not a mesh; .bin and image files are "
-                       "accepted only as further parts beside the one .gltf that names them",
+                       f"{resources[0].filename!r} is not a mesh ({meshes_are}); .bin and "
+                       "image files are accepted only as further parts beside the one .gltf "
+                       "that names them",
                        field="file")  # fmt: skip
     names = [f.filename for f in resources]
     if len(set(names)) != len(names):

@@ -379,3 +379,4 @@ def test_gltf_uploaded_with_the_files_it_names(embedded):
     assert r.json()["error"]["code"] == "invalid_request"
     r = post([(bins[0], files[bins[0]])])
     assert r.status_code == 415 and "beside the one .gltf" in r.json()["error"]["message"]
+    assert ".obj" in r.json()["error"]["message"]  # and what a mesh can be

@@ -116,7 +116,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          ". Several 'file' parts are the frames of one animation (same "
                          "connectivity, ordered by natural sort of their names), or one "
                          ".gltf and the .bin and image files its buffers and images name "
-                         "(matched by file name; embedded before the job is stored)."},
+                         "(matched by file name; embedded before the job is stored). "
+                         "A file named *.gz is unpacked first (e.g. bunny.obj.gz)."},
                 "spec": {"type": "string", "description": "JSON job spec (JobSpec schema)",
                          "contentMediaType": "application/json"},
             }}}}}},
@@ -144,6 +145,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             except SpecError as exc:
                 raise ApiError(422, "invalid_spec", str(exc),
                                field=f"spec.{exc.field}" if exc.field else "spec") from None
+            if any(x.format == upload.GZIP for x in got.files):
+                await run_in_threadpool(_gunzip_parts, ctx, got)
+                f = got.file
+                if len(got.files) == 1:
+                    temp = f.path
             if any(x.format == upload.RESOURCE for x in got.files):  # a .gltf and its files
                 f, temp = await run_in_threadpool(_embed_gltf_parts, ctx, got.files)
             elif len(got.files) > 1:  # the frames of an animation: stored as one zip
@@ -272,6 +278,29 @@ def _pack_frames(ctx: Context, files: list[upload.ReceivedFile]):
     name = f"{files[0].filename} (+{len(files) - 1} frames)"
     return upload.ReceivedFile(filename=name, path=packed, size=size, sha256=sha,
                                format="zip"), packed
+
+
+def _gunzip_parts(ctx: Context, got: upload.Received) -> None:
+    """Replace every gzip part of ``got`` by the file it holds (named without .gz)."""
+    from service.gunzip import GunzipError, gunzip, inner_name
+
+    budget = ctx.settings.max_upload_bytes
+    for k, part in enumerate(got.files):
+        if part.format != upload.GZIP:
+            budget -= part.size
+            continue
+        name = inner_name(part.filename)
+        target = ctx.blobs.new_temp(".unpacked")
+        try:
+            size, sha = gunzip(part.path, target, budget, part.filename)
+        except GunzipError as exc:
+            status, code = (413, "too_large") if exc.too_large else (422, "malformed_mesh")
+            raise ApiError(status, code, str(exc), field="file") from None
+        finally:
+            part.path.unlink(missing_ok=True)
+        budget -= size
+        got.files[k] = upload.ReceivedFile(filename=name, path=target, size=size, sha256=sha)
+        upload.sniff_unpacked(got.files[k])
 
 
 def _embed_gltf_parts(ctx: Context, files: list[upload.ReceivedFile]):

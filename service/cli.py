@@ -14,6 +14,7 @@ import threading
 from pathlib import Path
 
 from service.gltf_embed import EmbedError, embed_from_folder
+from service.gunzip import GunzipError, gunzip, inner_name
 
 log = logging.getLogger("salience")
 
@@ -172,15 +173,19 @@ def cmd_run(args) -> int:
             pack_frames([(p.name, p) for p in paths], path)
             fmt = "zip"
         else:
+            if path.name.lower().endswith(".gz"):  # unpacked as the HTTP door unpacks it
+                unpacked = Path(tmp.name) / inner_name(path.name)
+                gunzip(path, unpacked, 1 << 40, path.name)
+                path = unpacked
             with open(path, "rb") as fh:
                 fmt = args.format or formats.detect_format(path.name, fh.read(4096))
-            path = _self_contained(path, fmt, Path(tmp.name))
+            path = _self_contained(path, fmt, Path(tmp.name), paths[0].parent)
         formats.check_complete(path, fmt)
     except SpecError as exc:
         tmp.cleanup()
         print(f"salience run: invalid spec: {exc}", file=sys.stderr)
         return 2
-    except (formats.UnsupportedFormat, formats.MalformedUpload, EmbedError) as exc:
+    except (formats.UnsupportedFormat, formats.MalformedUpload, EmbedError, GunzipError) as exc:
         tmp.cleanup()
         print(f"salience run: {exc}", file=sys.stderr)
         return 2
@@ -202,14 +207,15 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _self_contained(path: Path, fmt: str, folder: Path) -> Path:
-    """``path``, or for a .gltf naming files beside it a copy with them embedded."""
+def _self_contained(path: Path, fmt: str, work: Path, beside: Path | None = None) -> Path:
+    """``path``, or for a .gltf naming files in ``beside`` (default: its own folder) a
+    copy in ``work`` with them embedded."""
     if fmt != "gltf":
         return path
-    embedded = embed_from_folder(path)
+    embedded = embed_from_folder(path, beside)
     if embedded is None:
         return path
-    out = folder / path.name
+    out = work / (path.name if path.parent != work else "embedded-" + path.name)
     out.write_bytes(embedded)
     return out
 

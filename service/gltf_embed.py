@@ -74,11 +74,12 @@ def _embed(gltf: dict, read: Callable[[str, int, str], bytes], only=None) -> byt
     return json.dumps(gltf, separators=(",", ":")).encode("utf-8")
 
 
-def embed_from_folder(path: Path) -> bytes | None:
+def embed_from_folder(path: Path, folder: Path | None = None) -> bytes | None:
     """The glTF at ``path`` with the files it names beside it as data: URIs.
 
     Returns None when it names no external file (use the file as it is). Every
-    URI must be a relative path that stays inside the glTF's folder.
+    URI must be a relative path that stays inside the glTF's folder (``folder``
+    when given: where a glTF unpacked from ``.gltf.gz`` came from).
 
     Raises
     ------
@@ -88,7 +89,7 @@ def embed_from_folder(path: Path) -> bytes | None:
     gltf = _parse(path.read_bytes())
     if gltf is None or not _external(gltf):
         return None
-    folder = path.resolve().parent
+    folder = (folder or path.parent).resolve()
 
     def read(kind, i, uri):
         target = (folder / _relative_path(kind, i, uri)).resolve()

@@ -21,6 +21,8 @@ from service.gltf_embed import RESOURCE_SUFFIXES
 FILE_FIELD = "file"
 #: ``ReceivedFile.format`` of a part that is not a mesh but may be a glTF's buffer or image.
 RESOURCE = "resource"
+#: ``ReceivedFile.format`` of a gzip-compressed part, before it is unpacked.
+GZIP = "gzip"
 TEXT_FIELDS = ("spec",)
 _MAX_TEXT = 1 << 20
 _SNIFF = 4096
@@ -127,11 +129,14 @@ class _Collector:
 
     def _sniff(self):
         self._sniffed = True
+        if self._current.filename.lower().endswith(".gz"):
+            self._current.format = GZIP  # unpacked once every part is in (service.app)
+            return
         try:
             self._current.format = formats.detect_format(self._current.filename,
                                                          bytes(self._head))
         except formats.UnsupportedFormat as exc:
-            if self._current.filename.lower().endswith(RESOURCE_SUFFIXES):
+            if is_resource(self._current.filename):
                 # A .bin or image may be a file that an uploaded .gltf names; the
                 # door decides once it has every part (service.app).
                 self._current.format = RESOURCE
@@ -160,6 +165,25 @@ class _Collector:
     def close(self):
         if self._fh is not None:
             self._fh.close()
+
+
+def is_resource(filename: str) -> bool:
+    """Whether a file of this name may be a buffer or image that a .gltf names."""
+    return filename.lower().endswith(RESOURCE_SUFFIXES)
+
+
+def sniff_unpacked(f: ReceivedFile) -> None:
+    """Set the format of a part unpacked from gzip, as the stream would have (ApiError)."""
+    with open(f.path, "rb") as fh:
+        head = fh.read(_SNIFF)
+    try:
+        f.format = formats.detect_format(f.filename, head)
+    except formats.UnsupportedFormat as exc:
+        if not is_resource(f.filename):
+            raise ApiError(415, "unsupported_format", str(exc), field=FILE_FIELD) from None
+        f.format = RESOURCE
+    except formats.MalformedUpload as exc:
+        raise ApiError(422, "malformed_mesh", str(exc), field=FILE_FIELD) from None
 
 
 def discard(received: Received) -> None:

@@ -124,3 +124,17 @@ def test_submit_uploads_a_gltf_with_the_files_beside_it_embedded(tmp_path, embed
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["status"] == "succeeded"
     assert _thumbnail_is_red(out)
+
+
+def test_run_unpacks_a_gzipped_mesh(tmp_path):
+    import gzip
+
+    mesh = tmp_path / "bump.off.gz"
+    mesh.write_bytes(gzip.compress(encode(bumpy_sphere(2), "off")))
+    out = tmp_path / "out"
+    r = _run("run", str(mesh), "-m", "lee2005", "-o", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "report.json").read_text())["input"]["format"] == "off"
+    mesh.write_bytes(b"not gzip")
+    r = _run("run", str(mesh), "-m", "lee2005", "-o", str(out), "-q")
+    assert r.returncode == 2 and "not gzip data" in r.stderr

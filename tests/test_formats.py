@@ -221,3 +221,22 @@ def test_off_checks(tmp_path):
 def test_check_complete_unknown_format(tmp_path):
     with pytest.raises(UnsupportedFormat):
         check_complete(stored(tmp_path, "x", b"x"), "fbx")
+
+
+def test_gunzip_stops_at_the_limit_and_leaves_nothing(tmp_path):
+    import gzip
+
+    from service.gunzip import GunzipError, gunzip
+
+    source = tmp_path / "big.obj.gz"
+    source.write_bytes(gzip.compress(b"v 0 0 0\n" * 100_000))  # 800 KB from ~3 KB
+    target = tmp_path / "big.obj"
+    with pytest.raises(GunzipError) as info:
+        gunzip(source, target, 500_000, "big.obj.gz")
+    assert info.value.too_large and "more than the upload limit" in str(info.value)
+    assert not target.exists()
+    size, sha = gunzip(source, target, 1_000_000, "big.obj.gz")
+    assert size == 800_000 and target.read_bytes() == b"v 0 0 0\n" * 100_000
+    import hashlib
+
+    assert sha == hashlib.sha256(target.read_bytes()).hexdigest()

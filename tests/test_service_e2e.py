@@ -380,3 +380,29 @@ def test_gltf_uploaded_with_the_files_it_names(embedded):
     r = post([(bins[0], files[bins[0]])])
     assert r.status_code == 415 and "beside the one .gltf" in r.json()["error"]["message"]
     assert ".obj" in r.json()["error"]["message"]  # and what a mesh can be
+
+
+def test_gzipped_uploads_are_unpacked_at_the_door(embedded):
+    import gzip
+
+    mesh = sphere(2)
+    r = embedded.submit(gzip.compress(encode(mesh, "off")), "ball.off.gz", {"cache": False})
+    assert r.status_code == 202, r.text
+    assert r.json()["input"]["name"] == "ball.off" and r.json()["input"]["format"] == "off"
+    job = embedded.wait(r.json()["id"])
+    assert job["status"] == "succeeded", job
+    assert job["stats"]["input_vertices"] == len(mesh.vertices)
+    # Frames may come gzipped too, one part each.
+    frames = [("file", (f"f{k}.obj.gz", gzip.compress(encode(mesh, "obj")))) for k in range(2)]
+    r = embedded.http.post("/v1/jobs", files=frames,
+                           data={"spec": json.dumps({"methods": ["animated"]})})  # fmt: skip
+    assert r.status_code == 202, r.text
+    assert r.json()["input"]["format"] == "zip"
+    assert embedded.wait(r.json()["id"])["status"] == "succeeded"
+    # Not gzip, a cut stream, and a gzipped file that is no mesh.
+    r = embedded.submit(encode(mesh, "obj"), "plain.obj.gz")
+    assert r.status_code == 422 and "is not gzip data" in r.json()["error"]["message"]
+    r = embedded.submit(gzip.compress(encode(mesh, "obj"))[:-20], "cut.obj.gz")
+    assert r.status_code == 422 and "not a complete gzip stream" in r.json()["error"]["message"]
+    r = embedded.submit(gzip.compress(b"hello"), "notes.txt.gz")
+    assert r.status_code == 415 and "'.txt'" in r.json()["error"]["message"], r.text

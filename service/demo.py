@@ -64,8 +64,9 @@ def colormap_list() -> ColormapList:
 def install(app: FastAPI) -> None:
     """Add ``/`` (the page), ``/static``, ``/vendor/three`` and ``GET /v1/colormaps``."""
     shown = html.escape(",".join(formats.EXTENSIONS))
-    # The picker also takes the files a .gltf names (service.gltf_embed).
-    accept = html.escape(",".join((*formats.EXTENSIONS, *RESOURCE_SUFFIXES)))
+    # The picker also takes the files a .gltf names (service.gltf_embed) and gzipped
+    # files (service.gunzip).
+    accept = html.escape(",".join((*formats.EXTENSIONS, *RESOURCE_SUFFIXES, ".gz")))
 
     @app.get("/", include_in_schema=False, response_class=HTMLResponse)
     def index():

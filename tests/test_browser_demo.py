@@ -407,8 +407,9 @@ def test_page_and_vendor_routes(client):
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
     from service.gltf_embed import RESOURCE_SUFFIXES
 
-    assert f'accept="{",".join((*formats.EXTENSIONS, *RESOURCE_SUFFIXES))}"' in page.text
-    assert ",".join(formats.EXTENSIONS) + ";" in page.text  # what the drop box lists
+    accepted = ",".join((*formats.EXTENSIONS, *RESOURCE_SUFFIXES, ".gz"))
+    assert f'accept="{accepted}"' in page.text
+    assert ",".join(formats.EXTENSIONS) + " (or gzipped);" in page.text  # the drop box
     assert client.get("/static/app.js").headers["content-type"].startswith("text/javascript")
     if (ROOT / "node_modules" / "three" / "build" / "three.module.js").exists():
         assert client.get("/vendor/three/build/three.module.js").status_code == 200

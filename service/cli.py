@@ -215,7 +215,7 @@ def _self_contained(path: Path, fmt: str, work: Path, beside: Path | None = None
     embedded = embed_from_folder(path, beside)
     if embedded is None:
         return path
-    out = work / (path.name if path.parent != work else "embedded-" + path.name)
+    out = work / path.name  # (it may be the file itself, unpacked from .gz: read already)
     out.write_bytes(embedded)
     return out
 

@@ -129,21 +129,7 @@ class _Collector:
 
     def _sniff(self):
         self._sniffed = True
-        if self._current.filename.lower().endswith(".gz"):
-            self._current.format = GZIP  # unpacked once every part is in (service.app)
-            return
-        try:
-            self._current.format = formats.detect_format(self._current.filename,
-                                                         bytes(self._head))
-        except formats.UnsupportedFormat as exc:
-            if is_resource(self._current.filename):
-                # A .bin or image may be a file that an uploaded .gltf names; the
-                # door decides once it has every part (service.app).
-                self._current.format = RESOURCE
-                return
-            raise ApiError(415, "unsupported_format", str(exc), field=FILE_FIELD) from None
-        except formats.MalformedUpload as exc:
-            raise ApiError(422, "malformed_mesh", str(exc), field=FILE_FIELD) from None
+        self._current.format = part_format(self._current.filename, bytes(self._head))
 
     def on_part_end(self):
         if self._fh is not None:
@@ -167,23 +153,30 @@ class _Collector:
             self._fh.close()
 
 
-def is_resource(filename: str) -> bool:
-    """Whether a file of this name may be a buffer or image that a .gltf names."""
-    return filename.lower().endswith(RESOURCE_SUFFIXES)
+def part_format(filename: str, head: bytes, unpacked: bool = False) -> str:
+    """A file part's format from its name and first bytes, or ApiError (415 / 422).
+
+    Besides the mesh formats: :data:`GZIP` for a ``.gz`` file (unpacked once every
+    part is in, :mod:`service.gunzip`; not again inside one, ``unpacked``), and
+    :data:`RESOURCE` for a ``.bin`` or image, which may be a file that an uploaded
+    ``.gltf`` names (the door decides once it has every part, ``service.app``).
+    """
+    if filename.lower().endswith(".gz") and not unpacked:
+        return GZIP
+    try:
+        return formats.detect_format(filename, head)
+    except formats.UnsupportedFormat as exc:
+        if filename.lower().endswith(RESOURCE_SUFFIXES):
+            return RESOURCE
+        raise ApiError(415, "unsupported_format", str(exc), field=FILE_FIELD) from None
+    except formats.MalformedUpload as exc:
+        raise ApiError(422, "malformed_mesh", str(exc), field=FILE_FIELD) from None
 
 
 def sniff_unpacked(f: ReceivedFile) -> None:
-    """Set the format of a part unpacked from gzip, as the stream would have (ApiError)."""
+    """Set the format of a part unpacked from gzip, as :func:`part_format` would have."""
     with open(f.path, "rb") as fh:
-        head = fh.read(_SNIFF)
-    try:
-        f.format = formats.detect_format(f.filename, head)
-    except formats.UnsupportedFormat as exc:
-        if not is_resource(f.filename):
-            raise ApiError(415, "unsupported_format", str(exc), field=FILE_FIELD) from None
-        f.format = RESOURCE
-    except formats.MalformedUpload as exc:
-        raise ApiError(422, "malformed_mesh", str(exc), field=FILE_FIELD) from None
+        f.format = part_format(f.filename, fh.read(_SNIFF), unpacked=True)
 
 
 def discard(received: Received) -> None:

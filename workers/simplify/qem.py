@@ -76,8 +76,9 @@ def simplify(
     Targets: fast-simplification's passes stop after 100 thresholds or when no
     collapse passes its own tests, and on some meshes that is far above the
     target (the CAD part ``featuretype.STL`` of trimesh's test models, 3,476
-    faces: it stops at 1,202 faces for a target of 695, 1,158 for 174, at any
-    ``aggressiveness`` and scale). When its result has more than 1 % more faces
+    faces: it stops at 1,202 faces for targets of 695 and 174, with
+    ``aggressiveness`` 3 or 7, at the mesh's own or unit scale; a built cylinder
+    it leaves untouched). When its result has more than 1 % more faces
     than the target, the shared engine (:mod:`workers.simplify.engine`) goes on
     from there with plain quadrics (unit weights, no saliency in the key) to the
     target, and the LOD's report says so in its ``notes``.

@@ -116,8 +116,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          ". Several 'file' parts are the frames of one animation (same "
                          "connectivity, ordered by natural sort of their names), or one "
                          ".gltf and the .bin and image files its buffers and images name "
-                         "(matched by file name; embedded before the job is stored). "
-                         "A file named *.gz is unpacked first (e.g. bunny.obj.gz)."},
+                         "(matched by file name; embedded before the job is stored); a .zip "
+                         "of frames, or of one .gltf and its files. A file named *.gz is "
+                         "unpacked first (e.g. bunny.obj.gz)."},
                 "spec": {"type": "string", "description": "JSON job spec (JobSpec schema)",
                          "contentMediaType": "application/json"},
             }}}}}},
@@ -154,6 +155,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 f, temp = await run_in_threadpool(_embed_gltf_parts, ctx, got.files)
             elif len(got.files) > 1:  # the frames of an animation: stored as one zip
                 f, temp = await run_in_threadpool(_pack_frames, ctx, got.files)
+            if f.format == "zip":  # frames, or a zipped folder holding one .gltf
+                f, temp = await run_in_threadpool(_gltf_in_zip, ctx, f, temp)
             try:
                 if f.size > _INLINE_CHECK_BYTES:
                     await run_in_threadpool(formats.check_complete, temp, f.format)
@@ -331,10 +334,30 @@ def _embed_gltf_parts(ctx: Context, files: list[upload.ReceivedFile]):
         raise ApiError(422, "invalid_request",
                        f"uploaded file(s) {', '.join(map(repr, unused))} are not named by "
                        f"{gltf.filename!r}'s buffers or images", field="file")  # fmt: skip
+    return _stored_gltf(ctx, gltf.filename, data)
+
+
+def _gltf_in_zip(ctx: Context, f: upload.ReceivedFile, path):
+    """A zip whose one mesh is a .gltf → that glTF with its files embedded; any other
+    zip (frames) as it is."""
+    from service.gltf_embed import EmbedError, embed_from_zip
+    from workers.animation.zipsafe import ArchiveError
+
+    try:
+        found = embed_from_zip(path)
+    except EmbedError as exc:
+        raise ApiError(422, "malformed_mesh", f"glTF {exc}", field="file") from None
+    except ArchiveError as exc:
+        raise ApiError(422, exc.code, exc.message, field="file") from None
+    return (f, path) if found is None else _stored_gltf(ctx, *found)
+
+
+def _stored_gltf(ctx: Context, name: str, data: bytes):
+    """A self-contained glTF made at the door, as the upload a job stores."""
     packed = ctx.blobs.new_temp(".gltf")
     packed.write_bytes(data)
     sha = hashlib.sha256(data).hexdigest()
-    return upload.ReceivedFile(filename=gltf.filename, path=packed, size=len(data), sha256=sha,
+    return upload.ReceivedFile(filename=name, path=packed, size=len(data), sha256=sha,
                                format="gltf"), packed  # fmt: skip
 
 

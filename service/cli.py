@@ -13,8 +13,9 @@ import tempfile
 import threading
 from pathlib import Path
 
-from service.gltf_embed import EmbedError, embed_from_folder
+from service.gltf_embed import EmbedError, embed_from_folder, embed_from_zip
 from service.gunzip import GunzipError, gunzip, inner_name
+from workers.animation.zipsafe import ArchiveError
 
 log = logging.getLogger("salience")
 
@@ -180,12 +181,17 @@ def cmd_run(args) -> int:
             with open(path, "rb") as fh:
                 fmt = args.format or formats.detect_format(path.name, fh.read(4096))
             path = _self_contained(path, fmt, Path(tmp.name), paths[0].parent)
+            bundle = embed_from_zip(path) if fmt == "zip" else None
+            if bundle is not None:  # a zipped folder holding one .gltf and its files
+                path, fmt = Path(tmp.name) / bundle[0], "gltf"
+                path.write_bytes(bundle[1])
         formats.check_complete(path, fmt)
     except SpecError as exc:
         tmp.cleanup()
         print(f"salience run: invalid spec: {exc}", file=sys.stderr)
         return 2
-    except (formats.UnsupportedFormat, formats.MalformedUpload, EmbedError, GunzipError) as exc:
+    except (formats.UnsupportedFormat, formats.MalformedUpload, EmbedError, GunzipError,
+            ArchiveError) as exc:
         tmp.cleanup()
         print(f"salience run: {exc}", file=sys.stderr)
         return 2

@@ -9,9 +9,11 @@ been uploaded:
 - on the command line (``salience run`` / ``submit``), from the folder the
   ``.gltf`` is in (:func:`embed_from_folder`);
 - at the HTTP door, from the other file parts of the same upload, matched by
-  file name (:func:`embed_from_parts`).
+  file name (:func:`embed_from_parts`);
+- from a zip that holds one ``.gltf`` and its files (a folder zipped, as model
+  sites hand them out), at the door and on the command line (:func:`embed_from_zip`).
 
-Standard library only.
+Standard library only (and :mod:`workers.animation.zipsafe`, which is too).
 """
 
 from __future__ import annotations
@@ -19,9 +21,13 @@ from __future__ import annotations
 import base64
 import json
 import mimetypes
+import posixpath
+import zipfile
 from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
+
+from workers.animation import zipsafe
 
 #: File name endings of the parts an upload may carry beside a .gltf.
 RESOURCE_SUFFIXES = (".bin", ".png", ".jpg", ".jpeg", ".webp", ".ktx2")
@@ -138,3 +144,58 @@ def embed_from_parts(data: bytes, parts: dict[str, Path]) -> tuple[bytes, list[s
         return parts[PurePosixPath(_relative_path(kind, i, uri)).name].read_bytes()
 
     return _embed(gltf, read, present), sorted(set(parts) - set(named))
+
+
+def embed_from_zip(path: Path) -> tuple[str, bytes] | None:
+    """(name, glTF bytes) for a zip whose only mesh file is one .gltf, with the
+    files it names (relative to its folder in the archive) embedded.
+
+    Returns None for any other archive (frames of an animation, or not a zip the
+    frame rules accept: the frame checks then say what is wrong with it). Other
+    members (a licence, a readme) are ignored. The files read obey the frame
+    archive's limits (:mod:`workers.animation.zipsafe`): bounded reads, at most
+    :data:`~workers.animation.zipsafe.MAX_RATIO` : 1 compression, at most
+    :data:`~workers.animation.zipsafe.MAX_UNCOMPRESSED_BYTES` in all.
+
+    Raises
+    ------
+    EmbedError
+        For a URL, or a path that leaves the archive.
+    zipsafe.ArchiveError
+        For a member that breaks the archive limits.
+    """
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError):
+        return None
+    with archive:
+        try:
+            members, _ = zipsafe.frame_members(archive)
+        except zipsafe.ArchiveError:
+            return None
+        if len(members) != 1 or not members[0].filename.lower().endswith(".gltf"):
+            return None
+        gltf_info = members[0]
+        gltf = _parse(zipsafe.read_member(archive, gltf_info))
+        if gltf is None:
+            return None
+        folder = posixpath.dirname(gltf_info.filename)
+        by_name = {i.filename: i for i in archive.infolist() if not i.filename.endswith("/")}
+        member: dict[tuple[str, int], zipfile.ZipInfo] = {}  # the files it names
+        for kind, i, uri in _external(gltf):
+            name = posixpath.normpath(posixpath.join(folder, _relative_path(kind, i, uri)))
+            if name.startswith("../") or name == ".." or name.startswith("/"):
+                raise EmbedError(f"{kind}[{i}] names {uri[:200]!r}, outside the archive")
+            if name in by_name:  # else the URI stays, and the door says it is missing
+                member[kind, i] = by_name[name]
+        for info in member.values():
+            zipsafe.check_member(info)
+        total = gltf_info.file_size + sum(info.file_size for info in set(member.values()))
+        if total > zipsafe.MAX_UNCOMPRESSED_BYTES:
+            raise zipsafe.ArchiveError("archive_too_large",
+                                       f"the glTF and its files uncompress to {total / 2**20:.0f} "
+                                       f"MiB; the limit is "
+                                       f"{zipsafe.MAX_UNCOMPRESSED_BYTES / 2**20:.0f} MiB")
+        data = _embed(gltf, lambda kind, i, _: zipsafe.read_member(archive, member[kind, i]),
+                      set(member))  # fmt: skip
+    return PurePosixPath(gltf_info.filename).name, data

@@ -138,3 +138,21 @@ def test_run_unpacks_a_gzipped_mesh(tmp_path):
     mesh.write_bytes(b"not gzip")
     r = _run("run", str(mesh), "-m", "lee2005", "-o", str(out), "-q")
     assert r.returncode == 2 and "not gzip data" in r.stderr
+
+
+def test_run_reads_a_zipped_folder_holding_one_gltf(tmp_path):
+    import zipfile
+
+    folder = tmp_path / "model"
+    folder.mkdir()
+    gltf = _gltf_with_files(folder, _red_textured(bumpy_sphere(2)))
+    archive = tmp_path / "model.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        for f in folder.iterdir():
+            zf.write(f, f"model/{f.name}")
+    assert gltf.name == "model.gltf"
+    out = tmp_path / "out"
+    r = _run("run", str(archive), "-m", "lee2005", "-o", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "report.json").read_text())["input"]["format"] == "gltf"
+    assert _thumbnail_is_red(out)

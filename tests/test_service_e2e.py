@@ -406,3 +406,38 @@ def test_gzipped_uploads_are_unpacked_at_the_door(embedded):
     assert r.status_code == 422 and "not a complete gzip stream" in r.json()["error"]["message"]
     r = embedded.submit(gzip.compress(b"hello"), "notes.txt.gz")
     assert r.status_code == 415 and "'.txt'" in r.json()["error"]["message"], r.text
+
+
+def test_a_zipped_folder_with_one_gltf_is_that_gltf(embedded):
+    import zipfile
+
+    mesh = sphere(2)
+    files = _separate_gltf(mesh)
+    doc = json.loads(files["model.gltf"])
+    for b in doc["buffers"]:  # the buffers in a subfolder, as exporters write them
+        files["model/data/" + b["uri"]] = files.pop(b["uri"])
+        b["uri"] = "data/" + b["uri"]
+    files["model/scene.gltf"] = json.dumps(doc).encode()
+    del files["model.gltf"]
+    files["model/license.txt"] = b"CC-BY"  # what model sites put beside it: ignored
+
+    def zipped(members):
+        out = io.BytesIO()
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zf:
+            for name, data in members.items():
+                zf.writestr(name, data)
+        return out.getvalue()
+
+    r = embedded.submit(zipped(files), "model.zip", {"cache": False})
+    assert r.status_code == 202, r.text
+    assert r.json()["input"]["format"] == "gltf" and r.json()["input"]["name"] == "scene.gltf"
+    job = embedded.wait(r.json()["id"])
+    assert job["status"] == "succeeded", job
+    assert job["stats"]["input_vertices"] == len(mesh.vertices)
+    # A URI out of the archive, and a buffer file missing from it.
+    doc["buffers"][0]["uri"] = "../../outside.bin"
+    r = embedded.submit(zipped({**files, "model/scene.gltf": json.dumps(doc).encode()}), "x.zip")
+    assert r.status_code == 422 and "outside the archive" in r.json()["error"]["message"]
+    missing = {k: v for k, v in files.items() if not k.startswith("model/data/")}
+    r = embedded.submit(zipped(missing), "y.zip")
+    assert r.status_code == 422 and "not part of the upload" in r.json()["error"]["message"]

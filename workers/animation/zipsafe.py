@@ -91,8 +91,6 @@ def frame_members(archive: zipfile.ZipFile) -> tuple[list[zipfile.ZipInfo], list
         if _ignored(info.filename):
             skipped += not info.filename.endswith("/")
             continue
-        if info.flag_bits & 0x1:
-            raise ArchiveError("unsafe_archive", f"archive member {info.filename!r} is encrypted")
         members.append(info)
     if not members:
         raise ArchiveError(
@@ -112,12 +110,7 @@ def frame_members(archive: zipfile.ZipFile) -> tuple[list[zipfile.ZipInfo], list
             f"{MAX_UNCOMPRESSED_BYTES / 2**20:.0f} MiB",
         )
     for i in members:
-        if i.file_size > MAX_RATIO * max(i.compress_size, 1) and i.file_size > 1 << 20:
-            raise ArchiveError(
-                "archive_too_large",
-                f"archive member {i.filename!r} is compressed "
-                f"{i.file_size / max(i.compress_size, 1):.0f}:1 (limit {MAX_RATIO}:1)",
-            )
+        check_member(i)
     suffixes = {PurePosixPath(i.filename).suffix.lower() for i in members}
     if len(suffixes) > 1:
         raise ArchiveError(
@@ -129,6 +122,19 @@ def frame_members(archive: zipfile.ZipFile) -> tuple[list[zipfile.ZipInfo], list
     if len(set(names)) != len(names):
         notes.append("frame files with the same name in different folders are ordered by path")
     return members, notes
+
+
+def check_member(info: zipfile.ZipInfo) -> None:
+    """Refuse an encrypted member (``unsafe_archive``) or one compressed more than
+    :data:`MAX_RATIO` : 1 (``archive_too_large``; members under 1 MiB are let be)."""
+    if info.flag_bits & 0x1:
+        raise ArchiveError("unsafe_archive", f"archive member {info.filename!r} is encrypted")
+    if info.file_size > MAX_RATIO * max(info.compress_size, 1) and info.file_size > 1 << 20:
+        raise ArchiveError(
+            "archive_too_large",
+            f"archive member {info.filename!r} is compressed "
+            f"{info.file_size / max(info.compress_size, 1):.0f}:1 (limit {MAX_RATIO}:1)",
+        )
 
 
 def read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:

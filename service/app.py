@@ -155,7 +155,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 f, temp = await run_in_threadpool(_embed_gltf_parts, ctx, got.files)
             elif len(got.files) > 1:  # the frames of an animation: stored as one zip
                 f, temp = await run_in_threadpool(_pack_frames, ctx, got.files)
-            if f.format == "zip":  # frames, or a zipped folder holding one .gltf
+            if f.format == "zip" and len(got.files) == 1:  # frames, or a folder with a .gltf
                 f, temp = await run_in_threadpool(_gltf_in_zip, ctx, f, temp)
             try:
                 if f.size > _INLINE_CHECK_BYTES:

@@ -57,11 +57,27 @@ class Queue:
         self.task = self.huey.task(name=TASK_NAME)(_run_job_task)
         self.huey.on_startup()(_worker_started)
         self._enqueue_lock = threading.Lock() if not settings.redis_url else nullcontext()
+        self._inherited: list = []
         if not settings.redis_url:  # see JobStore: locks must not cross fork() held
-            os.register_at_fork(after_in_child=self._reset_lock)
+            os.register_at_fork(after_in_child=self._after_fork)
 
-    def _reset_lock(self) -> None:
+    def _after_fork(self) -> None:
+        """In a forked child (a replacement worker, a job child): fresh locks, and a
+        connection of its own.
+
+        The consumer forks a replacement for a dead worker while its reaper thread
+        uses this same Huey instance; Huey's SQLite storage serialises its one
+        connection with a lock, so a worker forked while the reaper held it waited
+        forever on its first dequeue, and the job stayed queued. The parent's
+        connection is kept, never used or closed here: closing it in the child
+        could checkpoint the parent's WAL.
+        """
         self._enqueue_lock = threading.Lock()
+        storage = self.huey.storage
+        storage.lock = threading.Lock()
+        if storage._conn is not None:
+            self._inherited.append(storage._conn)
+            storage._conn = None
 
     @property
     def backend(self) -> str:

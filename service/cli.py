@@ -180,11 +180,7 @@ def cmd_run(args) -> int:
                 path = unpacked
             with open(path, "rb") as fh:
                 fmt = args.format or formats.detect_format(path.name, fh.read(4096))
-            path = _self_contained(path, fmt, Path(tmp.name), paths[0].parent)
-            bundle = embed_from_zip(path) if fmt == "zip" else None
-            if bundle is not None:  # a zipped folder holding one .gltf and its files
-                path, fmt = Path(tmp.name) / bundle[0], "gltf"
-                path.write_bytes(bundle[1])
+            path, fmt = _self_contained(path, fmt, Path(tmp.name), paths[0].parent)
         formats.check_complete(path, fmt)
     except SpecError as exc:
         tmp.cleanup()
@@ -213,17 +209,22 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _self_contained(path: Path, fmt: str, work: Path, beside: Path | None = None) -> Path:
-    """``path``, or for a .gltf naming files in ``beside`` (default: its own folder) a
-    copy in ``work`` with them embedded."""
-    if fmt != "gltf":
-        return path
-    embedded = embed_from_folder(path, beside)
+def _self_contained(path: Path, fmt: str, work: Path,
+                    beside: Path | None = None) -> tuple[Path, str]:  # fmt: skip
+    """(path, format) of the input as the job should read it: for a .gltf naming files
+    in ``beside`` (default: its own folder), or a zip holding one .gltf and its files, a
+    glTF in ``work`` with them embedded; else the input itself."""
+    if fmt == "gltf":
+        name, embedded = path.name, embed_from_folder(path, beside)
+    elif fmt == "zip":
+        name, embedded = embed_from_zip(path) or (None, None)
+    else:
+        return path, fmt
     if embedded is None:
-        return path
-    out = work / path.name  # (it may be the file itself, unpacked from .gz: read already)
+        return path, fmt
+    out = work / name  # (it may be the file itself, unpacked from .gz: read already)
     out.write_bytes(embedded)
-    return out
+    return out, "gltf"
 
 
 def _client(args):
@@ -239,7 +240,7 @@ def cmd_submit(args) -> int:
     with tempfile.TemporaryDirectory() as tmp, _client(args) as client:
         if len(paths) == 1 and paths[0].suffix.lower() == ".gltf":
             try:
-                paths = [_self_contained(paths[0], "gltf", Path(tmp))]
+                paths = [_self_contained(paths[0], "gltf", Path(tmp))[0]]
             except EmbedError as exc:
                 print(f"salience submit: {exc}", file=sys.stderr)
                 return 2

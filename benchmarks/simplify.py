@@ -34,7 +34,8 @@ These meshes are below the engine's ``_SWEEP_MIN_FACES``, so their LODs are in
 greedy order (what the sweeps cost in error on the 1M mesh is in the engine's
 Notes).
 
-Inputs are read from ../shared/data and never copied into the repository. The
+Inputs are read from ../shared/data (or ``$SHARED_DATA``) and never copied into the
+repository. The
 tables go to stdout and to ``--out`` (default ``benchmarks/results/simplify.md``,
 regenerated on every run, with the command line and the machine's load).
 
@@ -67,7 +68,9 @@ from workers.saliency import get as get_method  # noqa: E402
 from workers.simplify import engine, get  # noqa: E402
 from workers.simplify.lod import lod_chain  # noqa: E402
 
-DATA = ROOT.parent / "shared" / "data" / "common-3d-test-models" / "data"
+# ../shared/data beside the checkout; SHARED_DATA names it from elsewhere (a worktree).
+SHARED = Path(os.environ.get("SHARED_DATA", ROOT.parent / "shared" / "data"))
+DATA = SHARED / "common-3d-test-models" / "data"
 MESHES = {
     "horse": DATA / "horse.ply",
     "nefertiti": DATA / "nefertiti.obj",

@@ -12,7 +12,12 @@ from workers.progress import null_progress
 from workers.simplify import SimplifiedMesh, get, simplifiers
 from workers.simplify.attributes import surface_wedges, transfer_attributes
 from workers.simplify.engine import collapse
-from workers.simplify.guided import PreserveParams, preserved_vertices
+from workers.simplify.guided import (
+    PreserveParams,
+    WeightedParams,
+    preserved_vertices,
+    saliency_weights,
+)
 from workers.simplify.lod import lod_chain
 
 ENGINE = ["saliency_weighted", "blended", "preserve"]
@@ -153,6 +158,42 @@ def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump, sweeps,
         counts[name] = int(on_bump[lod.source].sum())
     assert counts["saliency_weighted"] > 2 * counts["qem"]
     assert counts["blended"] > counts["qem"]
+
+
+def test_default_weighting_is_linear_and_lee2005_is_the_papers_lambda_step():
+    # Issue 25: the product default is 'linear', W = 1 + (λ − 1)·s; Lee 2005's rule
+    # stays by name, exactly as the paper has it: W = λ·s at or above the 30th
+    # percentile of the map, W = s below (floored at min_weight).
+    assert WeightedParams().weighting == "linear"
+    assert get("saliency_weighted").params().weighting == "linear"
+    rng = np.random.default_rng(5)
+    s = rng.random(1000) ** 2
+    cut = np.percentile(s, 30)
+    above = s >= cut
+    lee = WeightedParams(weighting="lee2005")
+    assert (lee.lam, lee.percentile) == (100.0, 30.0)  # the paper's λ and percentile
+    w = saliency_weights(s, lee)
+    np.testing.assert_allclose(w[above], 100.0 * s[above])
+    np.testing.assert_allclose(w[~above], np.maximum(s[~above], 0.01))
+    # the step: the vertices just above the cut weigh λ times those just below
+    below_max, above_min = s[~above].max(), s[above].min()
+    assert w[s == above_min][0] / w[s == below_max][0] == pytest.approx(
+        100.0 * above_min / below_max
+    )
+    np.testing.assert_allclose(saliency_weights(s, WeightedParams()), 1.0 + 99.0 * s)
+    # What the step does (why it is not the default): the collapses pile up below the
+    # cut. A map rising with height over a bumpy sphere: the least-salient 30 % keep
+    # far fewer of the LOD's vertices under 'lee2005' than under 'linear'.
+    mesh = bumpy_sphere(subdivisions=4)
+    z = mesh.vertices[:, 2]
+    height = (z - z.min()) / np.ptp(z)
+    low = height < np.percentile(height, 30)
+    sw = get("saliency_weighted")
+    share = {
+        w: low[sw.simplify(mesh, height, 500, sw.params(weighting=w), null_progress).source].mean()
+        for w in ("lee2005", "linear")
+    }
+    assert share["lee2005"] < 0.5 * share["linear"], share
 
 
 def test_preserved_vertices_and_rings_survive_the_coarsest_lod(bump):

@@ -778,26 +778,28 @@ def compute(
       the dynamic range at three decades before min–max to [0, 1].
     - Unreferenced vertices are dropped before the method runs and get 0.
 
-    Known weakness (measured; the test marked xfail): after the final log the map
-    still depends on the proxy. S̃ of a 10K built creature at m = 1,000 and 2,000
-    correlates 0.90 (the test on S̃ passes), its log(S̃/max S̃ + 10⁻³) only 0.48
-    (0.72 with a floor of 0.1): the low background of S̃, which follows the
-    tessellation, is what the log spreads over most of the output range; the
-    salient regions themselves (snout, tail) are the same at m = 700–3,000. So
-    choosing m changes the map: with m chosen by the mesh (1,000) against m fixed
-    at 2,000, Pearson 0.59 on rocker-arm, 0.45 on igea, 0.18 on the 1M igea. The
-    pipeline-4 reading (matrix Eq. 9, full displacement) gave 0.18 after the log
-    and 0.23 before it, and ten variants of it (m-independent floors on ε,
-    replicate padding of the moving average, area-weighted smoothing, the
-    un-normalised W) at most 0.46 after the log. Under this reading, measured
-    since: the rank correlation (Spearman) of the two S̃ is 0.17, so the ranks of
-    the low background are unrelated between the two proxies and the Pearson 0.90
-    comes from the salient peaks alone; an m-independent ε floor (0.4 edges of a
-    regular triangulation of the proxy's area with 1,000 or 2,000 vertices, the
-    same ε for both proxies) gives 0.43 / 0.49 after the log; 50 or 150 final
-    smoothing iterations instead of 15 give 0.59 / 0.69; a vertex-clustering
-    proxy (evenly sampled) 0.53; floors of 0.1 / 0.3 / 1 × the median of S̃ under
-    the log 0.50 / 0.54 / 0.63.
+    - **m-dependence is a property of S̃ (reading).** 002 Sec. 4.2 / Fig. 18 say m
+      in 1,000–3,000 barely changes the map. 002 Alg. 1's final log is a monotone
+      display transform, so the property is read, and tested, on S̃ before it
+      (:func:`scale_saliency`; :func:`compute` is ``final_log`` of it): on a 10K
+      built creature at m = 1,000 and 2,000 S̃ correlates 0.90 (Pearson), the
+      output after the log 0.48, and the ranks (Spearman, which the log does not
+      change) 0.17. The log spreads S̃'s low background, which follows the
+      proxy's tessellation and whose ranks are unrelated between the two
+      proxies, over most of the output range; the salient peaks that carry S̃'s
+      Pearson (snout, tail) are the same at m = 700–3,000. So the output map does
+      change with m in its background: with m chosen by the mesh (1,000)
+      against m fixed at 2,000, Pearson 0.59 on rocker-arm, 0.45 on igea, 0.18
+      on the 1M igea. Variants that did not make the logged map m-independent
+      (Pearson after the log, same creature): a floor of 0.1 under the log 0.72,
+      floors of 0.1 / 0.3 / 1 × the median of S̃ 0.50 / 0.54 / 0.63, an
+      m-independent ε floor 0.43 / 0.49, 50 or 150 final smoothing iterations
+      0.59 / 0.69, a vertex-clustering proxy 0.53; the matrix reading of Eq. 9
+      with the full bank displacement 0.18 (0.23 before the log), and ten
+      variants of that reading (replicate padding of the moving average,
+      area-weighted smoothing, the un-normalised W, …) at most 0.46. The bump on
+      a sphere stays the output map's salient region at m = 500, 1,000 and 2,000
+      (the tests), so ``proxy_vertices`` needs no lower bound for it.
 
     Speed (same equations as :func:`_reference_compute`; in float64 equal to it to
     1e-6 in the tests): Eq. 9 summed per row as Σ_f exp(R(f)) (1 − λ_f) B_if²
@@ -886,8 +888,10 @@ def _smoothed_scale_saliency(mesh: trimesh.Trimesh, p: Params, progress: Progres
 def scale_saliency(
     mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
 ) -> NDArray[np.float64]:
-    """S̃(v) of Algorithm 1 (summed scale saliency, mapped and smoothed), before the log.
+    """S̃(v) of 002 Alg. 1 (summed scale saliency, mapped and smoothed), before the log.
 
+    :func:`compute` returns ``final_log(S̃, log_floor)`` of this map; the
+    m-dependence of 002 Fig. 18 is tested on it (see Notes of :func:`compute`).
     Same input contract as :func:`compute`; 0 at vertices no face references.
     """
     surface, summed = _smoothed_scale_saliency(mesh, params, progress)

@@ -86,16 +86,21 @@ def _run(mesh, targets, progress, **kw) -> list[SimplifiedMesh]:
 
 
 class WeightedParams(BaseModel):
-    """Saliency-weighted QEM; defaults are Lee et al. 2005's."""
+    """Saliency-weighted QEM (Lee 2005, Sec. 5). λ and the percentile are the paper's;
+    the default weighting is 'linear', not the paper's λ-step rule ('lee2005'), which
+    misses the global-error target (see Notes of :func:`simplify_weighted`)."""
 
     model_config = ConfigDict(extra="forbid")
 
     weighting: Literal["lee2005", "linear", "exponential"] = Field(
-        default="lee2005",
+        default="linear",
         description=(
-            "Weight W(s) on each vertex quadric. 'lee2005': W = λ·s where s is at or above "
-            "the `percentile`-th percentile of the map, else W = s (Lee et al. 2005, Sec. 5); "
-            "'linear': W = 1 + (λ − 1)·s; 'exponential': W = λ^s = exp(s·ln λ). All are "
+            "Weight W(s) on each vertex quadric. 'linear' (default): W = 1 + (λ − 1)·s. "
+            "'lee2005': the paper's rule (Lee 2005, Sec. 5), W = λ·s where s is at or above "
+            "the `percentile`-th percentile of the map, else W = s; not the default because "
+            "its step leaves the least-salient vertices so cheap that the collapses pile up "
+            "there and the global error exceeds 1.1× plain QEM's "
+            "(benchmarks/results/simplify.md). 'exponential': W = λ^s = exp(s·ln λ). All are "
             "floored at `min_weight`."
         ),
     )
@@ -106,7 +111,10 @@ class WeightedParams(BaseModel):
         default=30.0,
         ge=0.0,
         le=100.0,
-        description="Percentile of the saliency map from which 'lee2005' amplifies (paper: 30).",
+        description=(
+            "Percentile of the saliency map from which 'lee2005' amplifies (paper: 30); "
+            "unused by the other weightings."
+        ),
     )
     min_weight: float = Field(
         default=0.01,
@@ -114,7 +122,8 @@ class WeightedParams(BaseModel):
         le=1.0,
         description=(
             "Floor on W so no vertex quadric vanishes (a zero quadric makes collapses free "
-            "and their placement arbitrary). Not in the paper; see Notes."
+            "and their placement arbitrary); only 'lee2005' gives weights below 1. Not in "
+            "the paper; see Notes."
         ),
     )
     boundary_weight: float = _BOUNDARY_WEIGHT
@@ -127,7 +136,7 @@ def saliency_weights(saliency: np.ndarray, params: WeightedParams) -> np.ndarray
     References
     ----------
     .. [1] C. H. Lee, A. Varshney and D. W. Jacobs, "Mesh saliency", SIGGRAPH 2005,
-       Sec. 5 (W = λ·S above the 30th percentile, λ = 100).
+       Sec. 5 (W = λ·S above the 30th percentile, λ = 100): ``weighting='lee2005'``.
     """
     s = np.clip(np.asarray(saliency, dtype=np.float64), 0.0, 1.0)
     lam = float(params.lam)
@@ -163,7 +172,7 @@ def simplify_weighted(
     params: WeightedParams | None = None,
     progress: Progress = null_progress,
 ) -> SimplifiedMesh:
-    """Saliency-weighted quadric edge collapse (Lee et al. 2005).
+    """Saliency-weighted quadric edge collapse (Lee 2005, Sec. 5).
 
     Each vertex's quadric (area-weighted face planes plus boundary planes) is
     multiplied by W(s_v) before simplification; a merged vertex's quadric is the
@@ -200,22 +209,23 @@ def simplify_weighted(
     merged into a plain one. The carried *saliency* (output only) is interpolated
     by the new position's distance to the two endpoints (as Bulbul et al. 2010
     do), so the output map stays a smooth resampling of the input rather than
-    growing salient plateaus as max would. Lee's map is not normalised; ours is
-    in [0, 1], where "else W = s" gives weights down to 0, so W is floored at
-    ``min_weight`` (0.01, still 10⁴ below the amplified region).
+    growing salient plateaus as max would. Lee 2005's map is not normalised; ours
+    is in [0, 1], where the rule's "else W = s" gives weights down to 0, so W is
+    floored at ``min_weight`` (0.01, still 10⁴ below the amplified region; the
+    'linear' and 'exponential' weights are ≥ 1 and never reach the floor).
 
-    Global error (measured, nefertiti, 100K faces): the rule's step of λ at the
-    30th percentile leaves the least-salient 30 % of vertices with weights
-    100–5000× below the rest, and the collapses all go there: at 5 % of the faces
-    0.1 % of the LOD's vertices come from that region (plain QEM: 25 %), its
-    distance to the LOD triples (2.1 → 6.3 × 10⁻⁴ of the diagonal) and it makes
-    57 % of the global error — global mean 1.49× (5 %) and 1.33× (1 %) of
-    fast-simplification's while the salient-region error is 0.54×. The map is
-    not flat (median 0.065, 90th percentile 0.195) and the weight is not capped;
-    it is the paper's rule itself, and since QEM only compares weights, scaling
-    the map cannot change it. The 'linear' and 'exponential' weightings (and
-    ``blended``) meet both quality targets there (global 0.78–0.84×, salient
-    region 0.56–0.64×); the default stays the paper's.
+    Default weighting (deviation). Lee 2005's rule is ``weighting='lee2005'``,
+    exactly as the paper has it: W = λ·s at or above the 30th percentile of the
+    map, W = s below. It is not the default: the step of λ at the percentile
+    leaves the least-salient 30 % of the vertices with weights 100–5000× below
+    the rest, so QEM (which only compares weights) spends nearly all collapses
+    there and the global error of the LOD rises above 1.1× plain QEM's on nefertiti
+    at 5 % and 1 % of the faces (the quality table in
+    ``benchmarks/results/simplify.md``); scaling the map cannot change that. The
+    default ``'linear'``, W = 1 + (λ − 1)·s, keeps every vertex's weight ≥ 1 and
+    still λ at the most salient ones: with the same λ = 100 it meets both quality
+    targets (salient-region error ≤ 0.70× and global mean ≤ 1.1× plain QEM's) on
+    every mesh of that table. ``'exponential'`` (W = λ^s) is the third option.
     """
     return _weighted_chain(mesh, saliency, [target_faces], params, progress)[0]
 

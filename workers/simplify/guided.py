@@ -330,7 +330,10 @@ def simplify_blended(
     5 %; igea Loop-subdivided (1.07M) 1.63 / 0.49 at 10 % (1.60 without the
     engine's sweeps), midpoint-subdivided 1.31 / 0.43; at 5 % and 1 % the ratios
     fall to 1.09 and 0.48 there. A smaller ``mu`` moves that crossover to finer
-    levels; the default stays the paper's.
+    levels; the default stays the paper's. On nefertiti at 5 % and 1 % of the faces
+    the salient-region error stays above the 0.70× target (0.72–0.79× qem's, with
+    ``preserve``; ``benchmarks/results/simplify.md``): accepted as measured, with no
+    tuning of α or μ toward the number.
     """
     return _blended_chain(mesh, saliency, [target_faces], params, progress)[0]
 
@@ -543,7 +546,11 @@ def simplify_preserve(
     ``dist`` is the point's mean edge length to its 1-ring and ``distmax`` the
     largest such mean over all salient points. Faces in the locked region are
     never removed, so a target smaller than the locked region's faces cannot be
-    reached; the result then stops at the smallest count it can.
+    reached; the result then stops at the smallest count it can. With the map's own
+    local maxima, nefertiti's salient-region error at 5 % and 1 % of the faces stays
+    above the 0.70× target (0.72–0.79× qem's, with ``blended``;
+    ``benchmarks/results/simplify.md``): accepted as measured, the paper's
+    parameters unchanged.
     """
     return _preserve_chain(mesh, saliency, [target_faces], params, progress)[0]
 

@@ -87,8 +87,8 @@ def _run(mesh, targets, progress, **kw) -> list[SimplifiedMesh]:
 
 class WeightedParams(BaseModel):
     """Saliency-weighted QEM (Lee 2005, Sec. 5). λ and the percentile are the paper's;
-    the default weighting is 'linear', not the paper's λ-step rule ('lee2005'), which
-    misses the global-error target (see Notes of :func:`simplify_weighted`)."""
+    the default weighting is 'linear', not the paper's λ-step rule ('lee2005'), whose
+    LODs have more than 1.1× plain QEM's global error (see `weighting`)."""
 
     model_config = ConfigDict(extra="forbid")
 

@@ -157,7 +157,7 @@ def main() -> None:
         sys.exit(f"unknown method(s) {unknown}; registered: {sorted(table)}")
     chosen = {n: table[n].params(**overrides.get(n, {})) for n in names}
     scorers: dict[str, object] = {
-        n: (lambda mesh, m=table[n], p=chosen[n]: m.compute(mesh, p, null_progress))
+        n: (lambda mesh, m=table[n], p=chosen[n]: m.compute(mesh, p, null_progress).values)
         for n in names
     }
     if not a.no_peers:

@@ -110,7 +110,7 @@ def worker(name: str, mode: str, out: str) -> None:
             marks.append((time.perf_counter(), stage))
 
     t = time.perf_counter()
-    s = compute(mesh, params, progress)
+    s = compute(mesh, params, progress).values
     total = time.perf_counter() - t
     marks.append((time.perf_counter(), "end"))
     stages: dict[str, float] = {}

@@ -91,7 +91,7 @@ def worker(name: str, algorithm: str, repeats: int, out: str) -> None:
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        s = compute(mesh, params, lambda f, st: None)
+        s = compute(mesh, params, lambda f, st: None).values
         times.append(time.perf_counter() - t)
     np.save(out, s)
     print(

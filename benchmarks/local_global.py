@@ -151,7 +151,7 @@ def worker(name: str, mode: str) -> None:
     if mode == "literal":
         s, _ = literal(mesh, params)
     else:
-        s = compute(mesh, params)
+        s = compute(mesh, params).values
     elapsed = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     OUT.mkdir(exist_ok=True)

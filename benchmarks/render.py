@@ -204,7 +204,7 @@ def thumbnails() -> list[Path]:
             uv=mesh.visual.uv, image=PILImage.open(spot.parent / "spot_texture.png"))
         surface = prepare_surface(mesh)
         lee = methods()["lee2005"]
-        sal = lee.compute(surface.mesh, lee.params(), lambda *a: None)[surface.to_surface]
+        sal = lee.compute(surface.mesh, lee.params(), lambda *a: None).values[surface.to_surface]
         t0 = time.perf_counter()
         view, files = render_thumbnails(mesh, sal, 400, 300)
         took = time.perf_counter() - t0

@@ -77,7 +77,7 @@ def load(path: Path) -> trimesh.Trimesh:
 
 def saliency_of(mesh: trimesh.Trimesh) -> np.ndarray:
     method = get_method("lee2005")
-    return method.compute(mesh, method.params(), null_progress)
+    return method.compute(mesh, method.params(), null_progress).values
 
 
 @contextmanager

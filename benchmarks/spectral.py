@@ -107,7 +107,7 @@ def worker(name: str, proxy: int, kind: str, repeats: int, out: str) -> None:
 
         t0 = time.perf_counter()
         if kind in KINDS:
-            s = compute(mesh, params, mark)
+            s = compute(mesh, params, mark).values
         else:
             s = _reference_compute(mesh, params)
         total = time.perf_counter() - t0

@@ -93,7 +93,7 @@ def main() -> None:
         mesh = load(path)
         p = MethodParams(up=up, **extra)
         t = time.perf_counter()
-        lee = lee2005.compute(mesh, lee2005.Params(), null_progress)
+        lee = lee2005.compute(mesh, lee2005.Params(), null_progress).values
         t_lee = time.perf_counter() - t
         t_render = render_floor(mesh, p)
         t = time.perf_counter()

@@ -15,7 +15,7 @@ from fastapi import Depends, FastAPI, Query, Request, Response
 from fastapi.responses import FileResponse, PlainTextResponse
 from starlette.concurrency import run_in_threadpool
 
-from service import demo, errors, formats, upload
+from service import demo, errors, formats, frames, upload
 from service.auth import authenticate
 from service.errors import ApiError
 from service.metrics import render_metrics
@@ -159,9 +159,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 f, temp = await run_in_threadpool(_gltf_in_zip, ctx, f, temp)
             try:
                 if f.size > _INLINE_CHECK_BYTES:
-                    await run_in_threadpool(formats.check_complete, temp, f.format)
+                    await run_in_threadpool(frames.check_complete, temp, f.format)
                 else:
-                    formats.check_complete(temp, f.format)
+                    frames.check_complete(temp, f.format)
             except formats.MalformedUpload as exc:
                 raise ApiError(422, getattr(exc, "api_code", "malformed_mesh"), str(exc),
                                field="file") from None

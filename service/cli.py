@@ -152,7 +152,7 @@ def cmd_worker(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from service import formats
+    from service import formats, frames
     from workers.mesh.errors import MeshError
     from workers.pipeline import run_pipeline
     from workers.spec import SpecError, resolve_spec
@@ -181,7 +181,7 @@ def cmd_run(args) -> int:
             with open(path, "rb") as fh:
                 fmt = args.format or formats.detect_format(path.name, fh.read(4096))
             path, fmt = _self_contained(path, fmt, Path(tmp.name), paths[0].parent)
-        formats.check_complete(path, fmt)
+        frames.check_complete(path, fmt)
     except SpecError as exc:
         tmp.cleanup()
         print(f"salience run: invalid spec: {exc}", file=sys.stderr)

@@ -158,7 +158,7 @@ def check_complete(path: str | os.PathLike[str], fmt: str) -> None:
         upload has 4096".
     UnsupportedFormat
         Only for ``fmt`` not in :data:`FORMATS` (a caller bug: ``fmt`` comes
-        from :func:`detect_format`).
+        from :func:`detect_format`), and for ``zip`` (see below).
 
     Notes
     -----
@@ -167,7 +167,8 @@ def check_complete(path: str | os.PathLike[str], fmt: str) -> None:
     syntax, external URIs and data-URI sizes against ``byteLength``; binary STL
     triangle count against size, ASCII STL ending; PLY and OFF declared element
     counts against the data (bytes for binary PLY, lines for text). OBJ
-    declares nothing to check against.
+    declares nothing to check against. A zip of frames is checked by
+    :func:`service.frames.check_complete` (it sniffs every frame with this module).
     """
     checks = {
         "obj": lambda p: None,
@@ -176,7 +177,6 @@ def check_complete(path: str | os.PathLike[str], fmt: str) -> None:
         "off": _complete_off,
         "glb": _complete_glb,
         "gltf": _complete_gltf,
-        "zip": _complete_zip,
     }
     if fmt not in checks:
         raise UnsupportedFormat(f"format {fmt!r} is not supported")
@@ -310,12 +310,6 @@ def _sniff_gltf(filename: str, head: bytes) -> None:
 def _sniff_zip(filename: str, head: bytes) -> None:
     if not head.startswith((b"PK\x03\x04", b"PK\x05\x06")):
         raise MalformedUpload(f"{filename!r} is named .zip but is not a zip archive")
-
-
-def _complete_zip(path: str) -> None:
-    from service.frames import check_archive  # imports this module
-
-    check_archive(path)
 
 
 def _read_at(path: str, offset: int, size: int) -> bytes:

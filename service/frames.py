@@ -66,6 +66,14 @@ def signature(fmt: str, data: bytes) -> tuple[int | None, int | None, str | None
     return None, None, None
 
 
+def check_complete(path: str | os.PathLike[str], fmt: str) -> None:
+    """:func:`service.formats.check_complete`, and :func:`check_archive` for a zip."""
+    if fmt == "zip":
+        check_archive(path)
+    else:
+        formats.check_complete(path, fmt)
+
+
 def check_archive(path: str | os.PathLike[str]) -> int:
     """Check a zip of frames; return the number of frames.
 

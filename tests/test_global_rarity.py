@@ -196,30 +196,30 @@ def test_compute_contract_and_unreferenced_vertices():
     mesh = bumpy_sphere(3)
     v = np.vstack([mesh.vertices, [[5.0, 5.0, 5.0]]])
     extra = trimesh.Trimesh(v, mesh.faces, process=False)
-    s = compute(extra, Params())
+    s = compute(extra, Params()).values
     assert s.shape == (len(v),) and np.all(np.isfinite(s))
     assert s.min() >= 0.0 and s.max() == pytest.approx(1.0)
     assert s[-1] == 0.0
-    np.testing.assert_allclose(s[:-1], compute(mesh, Params()))
+    np.testing.assert_allclose(s[:-1], compute(mesh, Params()).values)
 
 
 def test_proxy_path_follows_the_full_computation(bumps):
-    full = compute(bumps, P.model_copy(update={"proxy_vertices": 0}))
-    proxied = compute(bumps, P.model_copy(update={"proxy_vertices": 3000}))
+    full = compute(bumps, P.model_copy(update={"proxy_vertices": 0})).values
+    proxied = compute(bumps, P.model_copy(update={"proxy_vertices": 3000})).values
     assert np.corrcoef(full, proxied)[0, 1] > 0.95
     assert not np.allclose(full, proxied)  # the proxy path did run
 
 
 def test_raycast_heights_give_the_same_saliency():
     mesh = bumpy_sphere(3)
-    a = compute(mesh, Params(l_fraction=0.03))
-    b = compute(mesh, Params(l_fraction=0.03, heights="raycast"))
+    a = compute(mesh, Params(l_fraction=0.03)).values
+    b = compute(mesh, Params(l_fraction=0.03, heights="raycast")).values
     assert np.corrcoef(a, b)[0, 1] > 0.999
 
 
 def test_tiny_and_bad_meshes():
     tet = trimesh.creation.box()
-    s = compute(tet, Params())
+    s = compute(tet, Params()).values
     assert s.shape == (8,) and np.all((s >= 0) & (s <= 1))
     with pytest.raises(ValueError, match="no faces"):
         compute(trimesh.Trimesh(np.eye(3), np.zeros((0, 3), int), process=False), Params())

@@ -72,18 +72,18 @@ def one_bump_result(kind: str, params: Params) -> np.ndarray:
         _CACHE["saliency", params.algorithm] = combine_maps(raw, mesh.faces, params)
         # The split is what compute() does.
         if params is EXACT:
-            np.testing.assert_array_equal(_CACHE["saliency", "exact"], compute(mesh, EXACT))
+            np.testing.assert_array_equal(_CACHE["saliency", "exact"], compute(mesh, EXACT).values)
     return _CACHE[key]
 
 
 @pytest.fixture(scope="module")
 def exact_featured(featured):
-    return compute(featured, EXACT)
+    return compute(featured, EXACT).values
 
 
 @pytest.fixture(scope="module")
 def fast_featured(featured):
-    return compute(featured, FAST)
+    return compute(featured, FAST).values
 
 
 @pytest.mark.parametrize("params", [EXACT, FAST], ids=["exact", "fast"])
@@ -138,7 +138,7 @@ def test_invariant_to_scaling_translation_rotation(featured, exact_featured, fas
     for name, matrix in transforms.items():
         moved = featured.copy()
         moved.apply_transform(matrix)
-        r = pearson(base, compute(moved, params))
+        r = pearson(base, compute(moved, params).values)
         assert r >= 0.99, (name, r)
 
 
@@ -151,7 +151,7 @@ def test_mirror_symmetric_shape_gives_mirror_symmetric_saliency(params):
     mirror = m.vertices * np.array([-1.0, 1.0, 1.0])
     dist, perm = cKDTree(m.vertices).query(mirror)
     assert dist.max() < 1e-9
-    s = compute(m, params)
+    s = compute(m, params).values
     np.testing.assert_allclose(s, s[perm], atol=1e-6)
     assert s.max() == 1.0
 
@@ -171,23 +171,24 @@ def test_fast_path_agrees_with_exact_on_small_meshes(name, featured, exact_featu
         v = mesh.vertices.copy()
         v[:, 2] *= 1 + 0.3 * np.exp(-((v[:, 0] - 1.2) ** 2 + v[:, 1] ** 2) / 0.05)
         mesh = trimesh.Trimesh(v, mesh.faces, process=False)
-        exact = compute(mesh, EXACT)
+        exact = compute(mesh, EXACT).values
     else:
         full = bumped_sphere((((0, 0, 1), 0.1, 0.1), ((1, 0, 0.2), 0.08, 0.08)))
         keep = full.vertices[full.faces].mean(axis=1)[:, 2] > -0.2
         mesh = trimesh.Trimesh(full.vertices, full.faces[keep], process=False)
         mesh.remove_unreferenced_vertices()
         assert len(mesh.outline().entities) == 1  # really open
-        exact = compute(mesh, EXACT)
-    fast = compute(mesh, FAST)
+        exact = compute(mesh, EXACT).values
+    fast = compute(mesh, FAST).values
     assert pearson(exact, fast) >= 0.95
 
 
 def test_auto_uses_exact_below_the_threshold_and_fast_above_reporting_progress(one_bump):
-    auto = compute(one_bump, Params())
+    auto = compute(one_bump, Params()).values
     np.testing.assert_array_equal(auto, one_bump_result("saliency", EXACT))
     calls = []
-    auto_fast = compute(one_bump, Params(exact_max_vertices=100), lambda f, s: calls.append((f, s)))
+    auto_fast = compute(one_bump, Params(exact_max_vertices=100),
+                        lambda f, s: calls.append((f, s))).values
     np.testing.assert_array_equal(auto_fast, one_bump_result("saliency", FAST))
     fractions = [f for f, _ in calls]
     assert len(calls) >= 5  # stages and one report per grid scale
@@ -215,7 +216,7 @@ def test_itti_stage_promotes_one_bump_over_many_equal_bumps():
 
 
 def test_normalisation_none_is_the_plain_sum_of_raw_maps(one_bump):
-    s = compute(one_bump, Params(algorithm="exact", normalisation="none"))
+    s = compute(one_bump, Params(algorithm="exact", normalisation="none")).values
     raw = one_bump_result("raw", EXACT).sum(axis=0)
     np.testing.assert_allclose(s, (raw - raw.min()) / np.ptp(raw), atol=1e-12)
 
@@ -259,7 +260,7 @@ ODD_CASES = [
 @pytest.mark.parametrize(("name", "params"), ODD_CASES)
 def test_small_open_and_multi_component_meshes_never_crash(name, params):
     mesh = odd_meshes()[name]
-    s = compute(mesh, params)
+    s = compute(mesh, params).values
     assert s.shape == (len(mesh.vertices),) and s.dtype == np.float64
     assert np.all(np.isfinite(s)) and s.min() >= 0.0 and s.max() <= 1.0
     if name in ("tetrahedron", "triangle", "flat_square"):
@@ -267,7 +268,7 @@ def test_small_open_and_multi_component_meshes_never_crash(name, params):
         assert np.all(s == 0.0)
     if name == "unreferenced_vertex":
         assert s[-1] == 0.0
-        np.testing.assert_allclose(s[:-1], compute(bumped_sphere(subdivisions=3), params))
+        np.testing.assert_allclose(s[:-1], compute(bumped_sphere(subdivisions=3), params).values)
 
 
 @pytest.mark.parametrize(
@@ -291,7 +292,7 @@ def test_scales_too_small_for_a_grid_fall_back_to_exact_sums(one_bump):
     # ε = 0.001% of the diagonal would need a grid of ~10¹⁴ nodes; those sums run exactly
     # (each neighbourhood is the vertex alone, so every map is 0).
     tiny = Params(algorithm="fast", epsilon_fraction=1e-5)
-    assert np.all(compute(one_bump, tiny) == 0.0)
+    assert np.all(compute(one_bump, tiny).values == 0.0)
     mixed = Params(algorithm="fast", scales=[0.01, 6.0])
     maps = centre_surround_maps(one_bump, mixed)
     assert np.all(maps[0] == 0.0) and maps[1].max() > 0

@@ -171,7 +171,7 @@ def test_bumps_are_salient(bumpy):
         region = np.flatnonzero(near(mesh, c, 0.4))
         assert np.isin(d.locally_salient, region).any()
         assert np.isin(d.feature_points, region).any()
-    s = compute(mesh, Params())
+    s = compute(mesh, Params()).values
     assert s.min() == 0.0 and s.max() == 1.0
 
 
@@ -239,10 +239,11 @@ def test_global_adjustment_raises_the_unique_bump():
 
 
 def test_invariant_to_rigid_motion_and_scale(small):
-    base = compute(small, Params())
+    base = compute(small, Params()).values
 
     def run(vertices, params=None):
-        return compute(trimesh.Trimesh(vertices, small.faces, process=False), params or Params())
+        mesh = trimesh.Trimesh(vertices, small.faces, process=False)
+        return compute(mesh, params or Params()).values
 
     # A power-of-two scale changes no rounding: the result is identical.
     np.testing.assert_array_equal(run(small.vertices * 8.0), base)
@@ -309,18 +310,18 @@ def test_proxy_path_follows_the_exact_path():
     )
     n = len(mesh.vertices)
     assert n > 3500
-    exact = compute(mesh, Params(algorithm="exact"))
-    proxy = compute(mesh, Params(algorithm="proxy", proxy_vertices=2000))
-    auto = compute(mesh, Params(exact_max_vertices=1000, proxy_vertices=2000))
+    exact = compute(mesh, Params(algorithm="exact")).values
+    proxy = compute(mesh, Params(algorithm="proxy", proxy_vertices=2000)).values
+    auto = compute(mesh, Params(exact_max_vertices=1000, proxy_vertices=2000)).values
     np.testing.assert_array_equal(auto, proxy)
     # A proxy as large as the mesh merges nothing: the exact result, bit for bit.
     np.testing.assert_array_equal(
-        compute(mesh, Params(algorithm="proxy", proxy_vertices=n)), exact
+        compute(mesh, Params(algorithm="proxy", proxy_vertices=n)).values, exact
     )
     cluster = compute(
         mesh, Params(algorithm="proxy", proxy_vertices=2000, proxy_method="cluster")
-    )
-    qem = compute(mesh, Params(algorithm="proxy", proxy_vertices=2000, proxy_method="qem"))
+    ).values
+    qem = compute(mesh, Params(algorithm="proxy", proxy_vertices=2000, proxy_method="qem")).values
     # The local stage reads only the connectivity: the graph coarsening keeps its ring
     # growth and follows the exact map best (measured 0.87 here, 0.96–0.99 on SHREC
     # meshes of 15K–35K vertices, see the Notes of compute); an even-edged (clustered)
@@ -341,7 +342,7 @@ def test_graph_details_equal_compute_details(small):
 
 def test_unreferenced_vertices_and_bad_input(small):
     v = np.vstack([small.vertices, [[5.0, 5.0, 5.0]]])
-    s = compute(trimesh.Trimesh(v, small.faces, process=False), Params())
+    s = compute(trimesh.Trimesh(v, small.faces, process=False), Params()).values
     assert s[-1] == 0.0 and s[:-1].max() == 1.0
     with pytest.raises(MeshError) as err:
         compute(trimesh.Trimesh(small.vertices, np.zeros((0, 3), int), process=False), Params())
@@ -363,7 +364,7 @@ def test_unreferenced_vertices_and_bad_input(small):
         )
     assert err.value.code == "degenerate_mesh"
     # The graph coarsening needs only the connectivity, like the exact path.
-    s = compute(degenerate, Params(exact_max_vertices=100, proxy_vertices=500))
+    s = compute(degenerate, Params(exact_max_vertices=100, proxy_vertices=500)).values
     assert np.isfinite(s).all() and s.max() == 1.0
 
 

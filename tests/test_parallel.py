@@ -81,11 +81,12 @@ def test_methods_with_threads_or_openmp_run_in_a_child_forked_after_the_parent_r
     # hung in its next one.
     mesh = bumpy_sphere(4)
     names = ("global_rarity", "local_global")
-    maps = {n: get(n).compute(mesh, get(n).params()) for n in names}
+    maps = {n: get(n).compute(mesh, get(n).params()).values for n in names}
     pid = os.fork()
     if pid == 0:
         _die_in(120)
-        same = all(np.array_equal(get(n).compute(mesh, get(n).params()), maps[n]) for n in names)
+        same = all(np.array_equal(get(n).compute(mesh, get(n).params()).values, maps[n])
+                   for n in names)
         os._exit(0 if same else 1)
     _, status = os.waitpid(pid, 0)
     assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status

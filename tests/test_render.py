@@ -287,7 +287,7 @@ def test_best_viewpoint_looks_at_the_salient_bump():
     direction /= np.linalg.norm(direction)
     mesh = bumpy_sphere(4, direction=direction)
     method = methods()["lee2005"]
-    sal = method.compute(mesh, method.params(), lambda *a: None)
+    sal = method.compute(mesh, method.params(), lambda *a: None).values
     r = Renderer(mesh)
     best = best_viewpoint(r, sal)
     pos = view_basis(*best.best)[0]

@@ -96,7 +96,7 @@ def small_creature():
 
 @pytest.fixture(scope="module")
 def small_creature_saliency(small_creature):
-    return compute(small_creature, SMALL)
+    return compute(small_creature, SMALL).values
 
 
 # --- the fast path is the straightforward one -------------------------------------------
@@ -117,7 +117,7 @@ def test_optimised_path_equals_the_straightforward_dense_implementation(params, 
     proxy = build_proxy(mesh.vertices, mesh.faces, params.proxy_vertices)
     assert proxy.identity == (mesh_kind == "identity")
     assert decomposition_precision(len(proxy.vertices), params) == "float64"
-    fast = compute(mesh, params)
+    fast = compute(mesh, params).values
     slow = _reference_compute(mesh, params)
     assert np.ptp(fast) == pytest.approx(1.0)
     np.testing.assert_allclose(fast, slow, atol=1e-6, rtol=0)
@@ -168,24 +168,24 @@ def test_float32_maps_match_float64_on_a_2000_vertex_proxy():
     assert decomposition_precision(1000, Params()) == "float32"  # the ladder's smallest
     assert decomposition_precision(999, Params()) == "float64"
     assert decomposition_precision(4000, Params(precision="float64")) == "float64"
-    double = compute(mesh, Params(precision="float64", proxy_tolerance=0))
-    single = compute(mesh, Params(precision="float32", proxy_tolerance=0))
+    double = compute(mesh, Params(precision="float64", proxy_tolerance=0)).values
+    single = compute(mesh, Params(precision="float32", proxy_tolerance=0)).values
     assert pearson(single, double) >= 0.999
 
 
 def test_concurrent_decompositions_and_blas_threads_give_the_same_map(small_creature,
                                                                       monkeypatch):  # fmt: skip
     monkeypatch.setenv("SALIENCE_THREADS", "1")
-    one = compute(small_creature, Params(proxy_vertices=400))
-    both = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=2))
+    one = compute(small_creature, Params(proxy_vertices=400)).values
+    both = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=2)).values
     np.testing.assert_array_equal(both, one)
     monkeypatch.setenv("SALIENCE_THREADS", "2")
     # By default two threads run two single-threaded decompositions at once: the
     # arithmetic of one thread.
-    np.testing.assert_array_equal(compute(small_creature, Params(proxy_vertices=400)), one)
+    np.testing.assert_array_equal(compute(small_creature, Params(proxy_vertices=400)).values, one)
     # One decomposition on two BLAS threads sums in another order: the same map up to
     # round-off.
-    threaded = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=1))
+    threaded = compute(small_creature, Params(proxy_vertices=400, parallel_spectra=1)).values
     np.testing.assert_allclose(threaded, one, rtol=0, atol=1e-6)
 
 
@@ -201,7 +201,7 @@ def test_invariant_to_scaling_translation_rotation(small_creature, small_creatur
     }.items():
         moved = small_creature.copy()
         moved.apply_transform(matrix)
-        r = pearson(small_creature_saliency, compute(moved, SMALL))
+        r = pearson(small_creature_saliency, compute(moved, SMALL).values)
         assert r >= 0.99, (name, r)
 
 
@@ -225,8 +225,8 @@ def test_summed_scale_saliency_depends_little_on_the_simplified_size():
 )
 def test_little_dependence_on_the_simplified_size():
     mesh = creature(subdivisions=5)  # 10,242 vertices
-    a = compute(mesh, Params(proxy_vertices=1000))
-    b = compute(mesh, Params(proxy_vertices=2000, proxy_tolerance=0))
+    a = compute(mesh, Params(proxy_vertices=1000)).values
+    b = compute(mesh, Params(proxy_vertices=2000, proxy_tolerance=0)).values
     assert pearson(a, b) >= 0.8
 
 
@@ -238,7 +238,7 @@ def test_mirror_symmetric_shape_gives_mirror_symmetric_saliency():
     mirror = m.vertices * np.array([-1.0, 1.0, 1.0])
     dist, perm = cKDTree(m.vertices).query(mirror)
     assert dist.max() < 1e-9
-    s = compute(m, Params(proxy_vertices=1000))  # its own proxy: QEM is not symmetric
+    s = compute(m, Params(proxy_vertices=1000)).values  # its own proxy: QEM is not symmetric
     assert np.ptp(s) == pytest.approx(1.0)
     np.testing.assert_allclose(s, s[perm], atol=1e-6)
 
@@ -247,7 +247,7 @@ def test_mirror_symmetric_shape_gives_mirror_symmetric_saliency():
 def test_a_protrusion_on_a_sphere_is_salient(proxy_vertices):
     mesh = bumped_sphere(subdivisions=5)
     fixed = {"proxy_vertices": proxy_vertices, "proxy_tolerance": 0}
-    s = compute(mesh, Params() if proxy_vertices == "chosen" else Params(**fixed))
+    s = compute(mesh, Params() if proxy_vertices == "chosen" else Params(**fixed)).values
     d = chord(mesh, (0, 0, 1))
     bump, far = d < 0.3, d > 0.7
     assert auc(s, bump) >= 0.9
@@ -501,7 +501,7 @@ def test_registered_with_paper_defaults_and_reports_progress(small_creature):
     assert p.epsilon_fraction == 0.002 and p.radius_factor == 2.5 and p.average_taps == 9
     assert p.smoothing_iterations == 15
     calls = []
-    s = compute(small_creature, SMALL, lambda f, st: calls.append((f, st)))
+    s = compute(small_creature, SMALL, lambda f, st: calls.append((f, st))).values
     fractions = [f for f, _ in calls]
     assert len(calls) >= 12 and fractions == sorted(fractions) and fractions[-1] == 1.0
     assert s.min() == 0.0 and s.max() == 1.0
@@ -538,7 +538,7 @@ def odd_meshes():
 @pytest.mark.parametrize("name", list(odd_meshes()))
 def test_small_open_and_multi_component_meshes_never_crash(name):
     mesh = odd_meshes()[name]
-    s = compute(mesh, Params(proxy_vertices=300))
+    s = compute(mesh, Params(proxy_vertices=300)).values
     assert s.shape == (len(mesh.vertices),)
     assert np.all(np.isfinite(s)) and s.min() >= 0.0 and s.max() <= 1.0
     if name == "unreferenced_vertex":

@@ -14,7 +14,7 @@ from tests.meshes import bump_vertices, bumpy_sphere, encode
 from workers.mesh.errors import MeshError
 from workers.render import Renderer, mesh_colouring
 from workers.saliency import methods
-from workers.saliency.visual_attention import MethodParams, SalientMap, analyse
+from workers.saliency.visual_attention import MethodParams, analyse
 from workers.saliency.visual_attention.method import _render_view, extra_view
 from workers.saliency.visual_attention.salient_points import select_salient_points
 
@@ -41,19 +41,19 @@ def patch_run():
 def test_registered_and_returns_a_valid_map():
     method = methods()["visual_attention"]
     mesh = bumpy_sphere(3)
-    values = method.compute(mesh, method.params(**SMALL), lambda f, s: None)
-    assert isinstance(values, SalientMap)
-    v = np.asarray(values)
+    result = method.compute(mesh, method.params(**SMALL), lambda f, s: None)
+    assert method.renders_colours and not method.animated
+    v = result.values
     assert v.shape == (len(mesh.vertices),)
     assert np.all(np.isfinite(v)) and v.min() == 0.0 and v.max() == 1.0
-    pts = values.salient_points
+    pts = result.salient_points
     assert len(pts.vertices) >= 1
     assert np.all((pts.vertices >= 0) & (pts.vertices < len(mesh.vertices)))
     assert len(np.unique(pts.vertices)) == len(pts.vertices)
     np.testing.assert_allclose(pts.positions, mesh.vertices[pts.vertices])
     # Deterministic: the same run again gives the same map and points.
     again = method.compute(mesh, method.params(**SMALL), lambda f, s: None)
-    np.testing.assert_array_equal(np.asarray(again), v)
+    np.testing.assert_array_equal(again.values, v)
     np.testing.assert_array_equal(again.salient_points.vertices, pts.vertices)
 
 

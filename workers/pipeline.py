@@ -1,15 +1,21 @@
-"""One job, start to finish: load → validate/repair → saliency methods → export.
+"""One job, start to finish: load → validate/repair → saliency methods → export → LODs.
 
 The same function runs inside a worker process (reporting progress to the job
 record) and inside ``salience run`` (reporting to a progress bar).
+
+A static mesh is a one-frame animation: one flow serves both. A job is an
+*animation job* when its input is a frame archive (a zip, or several files uploaded
+together) or a requested method is animated (``Method.animated``); it then reads the
+input as frames, runs animated methods on every frame and the others on frame 0, and
+writes ``animation.glb``, per-frame maps and consistent LODs. Every method's result
+passes the same checks (shape, finite values), gets the surface colours it declares it
+renders, and writes its salient points, whichever the job.
 """
 
 from __future__ import annotations
 
 import json
 import platform
-import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,13 +26,14 @@ from workers.config import job_threads
 from workers.mesh.errors import MeshError
 from workers.mesh.export import export_npz, export_saliency_glb
 from workers.mesh.load import load_mesh
-from workers.mesh.lods import combine_lods
 from workers.mesh.repair import prepare_surface
-from workers.progress import Progress, null_progress, scaled
-from workers.saliency import methods
-from workers.spec import PIPELINE_VERSION, LodTarget, ResolvedSpec
+from workers.pipeline_lods import build_animated_lods, build_lods
+from workers.progress import Progress, StageTimer, null_progress, scaled
+from workers.saliency import Method, SaliencyResult, methods
+from workers.spec import PIPELINE_VERSION, ResolvedSpec
 
 ARTIFACTS = ("saliency.glb", "saliency.npz", "report.json")
+ANIMATION_ARTIFACTS = ("saliency.glb", "animation.glb", "saliency.npz", "report.json")
 
 # Share of the progress bar each stage gets; methods share the remainder equally.
 _LOAD, _REPAIR, _EXPORT, _LODS = 0.05, 0.05, 0.05, 0.35
@@ -39,19 +46,6 @@ class PipelineResult:
     artifacts: list[str] = field(default_factory=list)
 
 
-class _Timer:
-    def __init__(self) -> None:
-        self.timings: dict[str, float] = {}
-
-    @contextmanager
-    def stage(self, name: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.timings[name] = round(time.perf_counter() - t0, 6)
-
-
 def run_pipeline(
     input_path: str | Path,
     input_format: str,
@@ -60,7 +54,17 @@ def run_pipeline(
     progress: Progress = null_progress,
     resources: str | Path | None = None,
 ) -> PipelineResult:
-    """Compute every requested saliency map of one mesh and write the artifacts.
+    """Compute every requested saliency map of one mesh or animation and write the
+    artifacts.
+
+    Artifacts: ``saliency.glb`` (the input, or frame 0, with its visuals, coloured by
+    ``color_by``), ``saliency.npz`` (``<method>``: one value per input vertex; in an
+    animation job an animated method's is frames × vertices, with ``<method>_aggregate``
+    beside it), ``report.json``, ``salient_points.json`` when a method selected points;
+    an animation job adds ``animation.glb`` (every frame, morph targets + weights
+    animation); with ``lods``: ``lod<N>.glb`` and ``lods.glb``, or for an animation
+    ``lod<N>_animation.glb`` (one face list for every frame); with ``thumbnail``: the
+    thumbnails.
 
     ``resources`` is the folder an OBJ's material library and textures are read
     from (the command line's; see :func:`workers.mesh.load.load_mesh`).
@@ -68,115 +72,138 @@ def run_pipeline(
     Raises :class:`workers.mesh.errors.MeshError` for input that cannot be used; the
     message says what is wrong with it.
     """
-    if input_format == "zip" or any(methods()[m].animated for m in spec.methods):
-        # Frame archives and animated methods: workers/pipeline_animated.py.
-        from workers.pipeline_animated import run_animated_pipeline
-
-        return run_animated_pipeline(input_path, input_format, spec, out_dir, progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    timer = _Timer()
+    timer = StageTimer()
     table = methods()
+    chosen: dict[str, Method] = {name: table[name] for name in spec.methods}
+    animation = input_format == "zip" or any(m.animated for m in chosen.values())
 
     progress(0.0, "load")
     with timer.stage("load"):
-        loaded = load_mesh(input_path, input_format, resources)
+        if animation:
+            from workers.animation.frames import DEFAULT_FPS, load_animation
+
+            # The first method that samples frames says how a glTF animation is sampled.
+            sampling = next((spec.params(n) for n, m in chosen.items() if m.samples_frames),
+                            None)
+            anim = load_animation(
+                input_path, input_format,
+                fps=sampling.fps if sampling else DEFAULT_FPS,
+                keyframes=sampling.keyframes if sampling else False,
+                max_frames=sampling.max_frames if sampling else 600,
+            )
+            base, load_notes = anim.base, anim.notes
+        else:
+            loaded = load_mesh(input_path, input_format, resources)
+            anim, base, load_notes = None, loaded.input, loaded.notes
     progress(_LOAD, "repair")
     with timer.stage("repair"):
-        surface = prepare_surface(loaded.input)
-        if any(getattr(table[m].params, "renders_colours", False) for m in spec.methods):
-            _colour_surface(loaded.input, surface)
-    n_in = len(loaded.input.vertices)
+        surface = prepare_surface(base)
+        if any(m.renders_colours for m in chosen.values()):
+            _colour_surface(base, surface)
+        if anim is not None:
+            rep = _representatives(anim, surface)
+            frames_s = anim.frames[:, rep]
+            colours_s = anim.colours[rep] if anim.colours is not None else None
+            faces_s = np.asarray(surface.mesh.faces, dtype=np.int64)
+    n_surface = len(surface.mesh.vertices)
     stats = {
-        "input_vertices": int(n_in),
-        "input_faces": int(len(loaded.input.faces)),
-        "surface_vertices": int(len(surface.mesh.vertices)),
+        "input_vertices": int(len(base.vertices)),
+        "input_faces": int(len(base.faces)),
+        "surface_vertices": int(n_surface),
         "surface_faces": int(len(surface.mesh.faces)),
+        **({"frames": int(len(anim.frames)), "animation_source": anim.source} if anim else {}),
         "bbox_diagonal": float(np.linalg.norm(np.ptp(surface.mesh.vertices, axis=0))),
         **surface.stats,
-        "load_notes": loaded.notes,
-        "threads": job_threads(),
+        "load_notes": load_notes,
+        # (An animation job's stats have never listed the threads; kept as they were.)
+        **({} if anim else {"threads": job_threads()}),
     }
 
+    results: dict[str, SaliencyResult] = {}
     on_surface: dict[str, np.ndarray] = {}
-    saliency: dict[str, np.ndarray] = {}
-    salient: dict = {}  # method → SalientPoints, for the methods that select points
+    salient: dict = {}  # method → its salient points, for the methods that select points
     start = _LOAD + _REPAIR
     lod_share = _LODS if spec.lods else 0.0
     share = (1.0 - start - _EXPORT - lod_share) / len(spec.methods)
-    for i, name in enumerate(spec.methods):
-        method = table[name]
+    for i, (name, method) in enumerate(chosen.items()):
         lo, hi = start + i * share, start + (i + 1) * share
         progress(lo, name)
+        sub = scaled(progress, lo, hi, prefix=f"{name}: ")
         with timer.stage(name):
-            values = method.compute(
-                surface.mesh, spec.params(name), scaled(progress, lo, hi, prefix=f"{name}: ")
-            )
-        # A method may attach salient points to its map (visual_attention's SalientMap):
-        # they go to salient_points.json and to the `preserve` simplifier.
-        points = getattr(values, "salient_points", None)
-        if points is not None:
-            salient[name] = points
-        values = np.asarray(values, dtype=np.float64)
-        if values.shape != (len(surface.mesh.vertices),):
-            raise RuntimeError(
-                f"method {name} returned shape {values.shape}, expected "
-                f"({len(surface.mesh.vertices)},)"
-            )
-        if not np.all(np.isfinite(values)):
-            raise RuntimeError(f"method {name} returned non-finite saliency values")
-        on_surface[name] = np.clip(values, 0.0, 1.0)
-        # Back to the input's own vertex order (seam-split vertices share a value).
-        saliency[name] = on_surface[name][surface.to_surface]
+            if method.animated:
+                result = method.compute_animation(frames_s, faces_s, colours_s,
+                                                  spec.params(name), sub)
+            else:
+                result = method.compute(surface.mesh, spec.params(name), sub)
+        on_surface[name] = np.clip(_checked_values(name, result, n_surface), 0.0, 1.0)
+        results[name] = result
+        # Salient points go to salient_points.json and to the `preserve` simplifier.
+        if result.salient_points is not None:
+            salient[name] = result.salient_points
+    # Back to the input's own vertex order (seam-split vertices share a value).
+    to_s = surface.to_surface
+    saliency = {name: v[to_s] for name, v in on_surface.items()}
 
-    artifacts = list(ARTIFACTS)
+    artifacts = list(ANIMATION_ARTIFACTS if anim else ARTIFACTS)
     progress(1.0 - _EXPORT - lod_share, "export")
     with timer.stage("export"):
-        export_saliency_glb(
-            loaded.input, saliency, spec.color_by, spec.colormap, out / "saliency.glb"
-        )
-        export_npz(saliency, out / "saliency.npz")
+        export_saliency_glb(base, saliency, spec.color_by, spec.colormap, out / "saliency.glb")
+        if anim is not None:
+            _write_animation_glb(anim, saliency[spec.color_by], spec, out / "animation.glb")
+        arrays: dict[str, np.ndarray] = {}
+        for name, v in saliency.items():
+            per_frame = results[name].per_frame
+            if per_frame is None:
+                arrays[name] = v
+            else:  # frames × input vertices, and the aggregate beside it
+                arrays[name] = per_frame[:, to_s]
+                arrays[f"{name}_aggregate"] = v
+        export_npz(arrays, out / "saliency.npz")
         if salient:
-            write_salient_points(salient, surface.to_surface, out / "salient_points.json")
+            write_salient_points(salient, to_s, out / "salient_points.json")
             artifacts.append("salient_points.json")
 
     lod_reports: list[dict] = []
     if spec.lods:
-        lo = 1.0 - _EXPORT - lod_share
-        lod_reports = build_lods(
-            loaded.input,
-            surface,
-            on_surface,
-            spec,
-            out,
-            timer,
-            scaled(progress, lo, 1.0 - _EXPORT / 2, prefix="lods: "),
-            salient,
-        )
-        artifacts += [f"lod{i}.glb" for i in range(1, len(lod_reports) + 1)] + ["lods.glb"]
+        lods_progress = scaled(progress, 1.0 - _EXPORT - lod_share, 1.0 - _EXPORT / 2,
+                               prefix="lods: ")
+        if anim is not None:
+            lod_reports = build_animated_lods(frames_s, faces_s, on_surface, spec, out, timer,
+                                              anim, lods_progress)
+            artifacts += [f"lod{i}_animation.glb" for i in range(1, len(lod_reports) + 1)]
+        else:
+            lod_reports = build_lods(base, surface, on_surface, spec, out, timer,
+                                     lods_progress, salient)
+            artifacts += [f"lod{i}.glb" for i in range(1, len(lod_reports) + 1)] + ["lods.glb"]
         stats["lods"] = lod_reports
 
     thumbnail = None
     if spec.thumbnail is not None:
+        # An animation's is frame 0 from the view that shows the most of color_by's map.
         progress(1.0 - _EXPORT / 2, "thumbnail")
         with timer.stage("thumbnail"):
-            thumbnail = write_thumbnails(loaded.input, saliency[spec.color_by], spec, out)
+            thumbnail = write_thumbnails(base, saliency[spec.color_by], spec, out)
         artifacts += list(thumbnail["files"])
 
     report = {
         "pipeline_version": PIPELINE_VERSION,
-        "input": {"path": Path(input_path).name, "format": input_format},
+        "input": {"path": Path(input_path).name, "format": input_format,
+                  **({"frames": anim.names if len(anim.names) <= 2000 else len(anim.names)}
+                     if anim else {})},
         "spec": spec.model_dump(mode="json"),
         "stats": stats,
         "saliency": {
             name: {
-                "min": float(v.min()),
-                "max": float(v.max()),
-                "mean": float(v.mean()),
-                "p95": float(np.percentile(v, 95)),
-                "reference": table[name].reference,
+                # (An animation job's are of the welded surface's vertices, a static
+                # job's of the input's, as they have always been.)
+                **_summary(on_surface[name] if anim else saliency[name]),
+                "reference": chosen[name].reference,
+                **results[name].notes,
+                **({"computed_on": "frame 0"} if anim and not chosen[name].animated else {}),
             }
-            for name, v in saliency.items()
+            for name in chosen
         },
         "lods": lod_reports,
         "thumbnail": thumbnail,
@@ -186,6 +213,56 @@ def run_pipeline(
     (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
     progress(1.0, "done")
     return PipelineResult(stats=stats, timings=timer.timings, artifacts=artifacts)
+
+
+def _checked_values(name: str, result: SaliencyResult, n: int) -> np.ndarray:
+    """``result.values`` as float64, after the contract's checks: one finite value per
+    surface vertex (and, for an animated method, per frame and vertex). A method that
+    breaks them has a bug, so the job fails as an internal error."""
+    values = np.asarray(result.values, dtype=np.float64)
+    if values.shape != (n,):
+        raise RuntimeError(f"method {name} returned shape {values.shape}, expected ({n},)")
+    if not np.all(np.isfinite(values)):
+        raise RuntimeError(f"method {name} returned non-finite saliency values")
+    if result.per_frame is not None:
+        frames = np.asarray(result.per_frame)
+        if frames.ndim != 2 or frames.shape[1] != n:
+            raise RuntimeError(f"method {name} returned per-frame maps of shape "
+                               f"{frames.shape}, expected (frames, {n})")
+        if not np.all(np.isfinite(frames)):
+            raise RuntimeError(f"method {name} returned non-finite per-frame saliency values")
+    return values
+
+
+def _summary(values: np.ndarray) -> dict:
+    return {"min": float(values.min()), "max": float(values.max()),
+            "mean": float(values.mean()), "p95": float(np.percentile(values, 95))}
+
+
+def _write_animation_glb(anim, colour_values: np.ndarray, spec: ResolvedSpec, path: Path) -> None:
+    """``animation.glb``: every frame as morph targets, coloured by ``color_by``'s map."""
+    from workers.animation.export import export_animation_glb
+    from workers.animation.frames import DEFAULT_FPS
+
+    export_animation_glb(anim.frames, anim.faces, colour_values, path, colormap=spec.colormap,
+           times=anim.times, fps=DEFAULT_FPS, method=spec.color_by,
+           target_names=anim.names[1:],
+           extras={"frames": anim.names if len(anim.names) <= 2000 else None})
+
+
+def _representatives(anim, surface) -> np.ndarray:
+    """For each surface vertex, the first input vertex welded into it (frame 0)."""
+    n_in = len(anim.base.vertices)
+    to_s = surface.to_surface
+    exact = np.all(np.asarray(anim.base.vertices) == np.asarray(surface.mesh.vertices)[to_s],
+                   axis=1)
+    rep = np.full(len(surface.mesh.vertices), -1, dtype=np.int64)
+    idx = np.flatnonzero(exact)[::-1]
+    rep[to_s[idx]] = idx  # the lowest index wins (assigned last)
+    missing = rep < 0
+    if missing.any():  # not expected: every surface vertex is some input vertex
+        rep[missing] = np.searchsorted(to_s, np.flatnonzero(missing)).clip(0, n_in - 1)
+    return rep
 
 
 def warm_up() -> None:
@@ -239,7 +316,7 @@ def _colour_surface(input_mesh, surface) -> None:
     own colours (visual_attention). Each surface vertex takes the colour of the first
     input vertex welded into it; an input without colours leaves the surface grey."""
     vis = input_mesh.visual
-    kind = getattr(vis, "kind", None)
+    kind = vis.kind
     if kind not in ("texture", "vertex", "face"):
         return
     colours = np.asarray((vis.to_color() if kind == "texture" else vis).vertex_colors)
@@ -260,104 +337,4 @@ def write_salient_points(salient: dict, to_surface: np.ndarray, path: Path) -> N
     path.write_text(json.dumps(body, indent=1))
 
 
-def lod_targets(spec: ResolvedSpec, surface_faces: int) -> list[int]:
-    """Face counts of the requested levels (ratios are of the welded surface's faces)."""
-    targets = []
-    for i, lod in enumerate(spec.lods):
-        faces = lod.faces if isinstance(lod, LodTarget) else int(round(lod * surface_faces))
-        if faces >= (targets[-1] if targets else surface_faces):
-            raise MeshError(
-                "lod_too_large",
-                f"LOD {i + 1} asks for {faces} faces but the "
-                f"level above it has {targets[-1] if targets else surface_faces}",
-            )
-        targets.append(max(faces, 4))
-    return targets
-
-
-def build_lods(
-    input_mesh,
-    surface,
-    on_surface: dict[str, np.ndarray],
-    spec: ResolvedSpec,
-    out: Path,
-    timer: _Timer,
-    progress: Progress,
-    salient: dict | None = None,
-) -> list[dict]:
-    """Cascaded LODs of the welded surface, one GLB each plus ``lods.glb`` (MSFT_lod).
-
-    When the driving method selected salient points (``salient``) and the simplifier's
-    params have a ``points`` field left unset (``preserve``), those vertex ids are
-    passed in: ``preserve`` then locks them (and Eq. 10's rings) instead of picking
-    local maxima of the map.
-    """
-    from workers.geometry.proxy import nearest_vertices
-    from workers.metrics import error_report
-    from workers.metrics.image import ImageError, comparison_views
-    from workers.render import Renderer
-    from workers.simplify import get as get_simplifier
-    from workers.simplify.attributes import surface_wedges, transfer_attributes
-    from workers.simplify.lod import lod_chain
-
-    chosen = spec.simplifier
-    simplifier = get_simplifier(chosen.name)
-    driver = on_surface[chosen.saliency]
-    targets = lod_targets(spec, len(surface.mesh.faces))
-    simplifier_params = simplifier.params(**chosen.params)
-    points = (salient or {}).get(chosen.saliency)
-    if (points is not None and "points" in type(simplifier_params).model_fields
-            and getattr(simplifier_params, "points", None) is None):
-        simplifier_params = simplifier_params.model_copy(
-            update={"points": [int(v) for v in points.vertices]}
-        )
-    with timer.stage("simplify"):
-        levels = lod_chain(
-            surface.mesh,
-            driver,
-            targets,
-            simplifier,
-            simplifier_params,
-            scaled(progress, 0.0, 0.7),
-            wedges=surface_wedges(input_mesh, surface),
-        )
-    reports, paths = [], [out / "saliency.glb"]
-    with timer.stage("lod_render_error"):
-        # 000, Section 4.2: 1 − SSIM of renders over the best set's views + top/bottom.
-        renderer = Renderer(surface.mesh)
-        image_error = ImageError(
-            surface.mesh, comparison_views(renderer, driver), renderer=renderer
-        )
-    with timer.stage("lod_export"):
-        for i, level in enumerate(levels, start=1):
-            progress(0.7 + 0.3 * (i - 1) / len(levels), f"LOD {i}")
-            mesh, carried = transfer_attributes(input_mesh, surface.to_surface, level)
-            # Every method's map follows its vertices' lineage; the driving map is the
-            # one the simplifier carried through its collapses.
-            to_level = nearest_vertices(level.vertices, mesh.vertices)
-            maps = {name: values[level.source][to_level] for name, values in on_surface.items()}
-            maps[chosen.saliency] = np.clip(carried, 0.0, 1.0)
-            path = out / f"lod{i}.glb"
-            export_saliency_glb(mesh, maps, spec.color_by, spec.colormap, path)
-            paths.append(path)
-            lod_mesh = trimesh.Trimesh(level.vertices, level.faces, process=False)
-            reports.append(
-                {
-                    "level": i,
-                    "target_faces": targets[i - 1],
-                    "simplifier": chosen.name,
-                    "saliency": chosen.saliency,
-                    **error_report(surface.mesh, driver, lod_mesh),
-                    "render_ssim": image_error(lod_mesh),
-                    # None: no attribute seams to keep, or a simplifier that cannot
-                    "seams_kept": level.seams_kept,
-                    "notes": list(level.notes),
-                }
-            )
-        combine_lods(
-            paths, [len(surface.mesh.faces)] + [len(lv.faces) for lv in levels], out / "lods.glb"
-        )
-    return reports
-
-
-__all__ = ["run_pipeline", "PipelineResult", "MeshError", "ARTIFACTS"]
+__all__ = ["run_pipeline", "PipelineResult", "MeshError", "ARTIFACTS", "ANIMATION_ARTIFACTS"]

@@ -1,6 +1,8 @@
-"""The progress callback every long stage reports through."""
+"""The progress callback every long stage reports through, and the stages' timer."""
 
+import time
 from collections.abc import Callable
+from contextlib import contextmanager
 
 #: ``progress(fraction, stage)``: ``fraction`` in [0, 1] of the current unit of work,
 #: ``stage`` a short human-readable name ("curvature", "scale 3/5", ...).
@@ -19,3 +21,18 @@ def scaled(progress: Progress, start: float, end: float, prefix: str = "") -> Pr
         progress(start + (end - start) * f, f"{prefix}{stage}" if prefix else stage)
 
     return report
+
+
+class StageTimer:
+    """Wall-clock seconds of a job's named stages (``report.json``'s ``timings_s``)."""
+
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = round(time.perf_counter() - t0, 6)

@@ -20,11 +20,13 @@ import signal
 import socket
 import time
 import traceback
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from workers.queue import Context
 from workers.spec import ResolvedSpec
 from workers.store.jobstore import CANCELLED, RUNNING
+
+if TYPE_CHECKING:  # (queue.py runs jobs through this module: no import back at run time)
+    from workers.queue import Context
 
 log = logging.getLogger("salience.runner")
 

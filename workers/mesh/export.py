@@ -129,13 +129,14 @@ def export_npz(saliency: Mapping[str, np.ndarray], path: str | os.PathLike[str])
     Parameters
     ----------
     saliency : mapping of str to numpy.ndarray
-        Per-method saliency in the input's vertex order; keys become the NPZ
-        array names (``np.load(path)["lee2005"]``).
+        Per-method saliency in the input's vertex order (one value per vertex, or
+        frames × vertices for an animated method's per-frame maps; shapes are kept);
+        keys become the NPZ array names (``np.load(path)["lee2005"]``).
     path : str or path-like
         Where to write (compressed; the name is used as given, no ``.npz`` is
         appended).
     """
-    arrays = {name: np.asarray(v, dtype=np.float32).reshape(-1) for name, v in saliency.items()}
+    arrays = {name: np.asarray(v, dtype=np.float32) for name, v in saliency.items()}
     _replace_with(path, lambda fh: np.savez_compressed(fh, **arrays))
 
 

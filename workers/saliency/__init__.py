@@ -1,16 +1,38 @@
 """Saliency methods: one module per paper, one registry.
 
+The contract
+------------
 A method module exposes a pydantic ``Params`` model whose defaults are the paper's
-values and ``compute(mesh, params, progress) -> np.ndarray`` returning one float per
-vertex of ``mesh`` (the welded surface the pipeline hands it), normalised to [0, 1].
-It registers itself here with :func:`register`. ``GET /v1/methods`` and the CLI are
-generated from :data:`REGISTRY`; nothing else lists methods by hand.
+values and ``compute(mesh, params, progress) -> SaliencyResult``: ``values`` holds
+one float per vertex of ``mesh`` (the welded surface the pipeline hands it),
+normalised to [0, 1]; a method that selects salient points returns them as
+``salient_points`` (they go to ``salient_points.json`` and to the ``preserve``
+simplifier); ``notes`` are JSON-ready facts about the run that the job's
+``report.json`` lists under the method.
+
+It registers a :class:`Method` here with :func:`register`, declaring what the job
+pipeline must do for it (nothing is probed on ``Params``):
+
+- ``compute_animation`` (makes ``animated`` true): the method reads every frame.
+  ``compute_animation(frames, faces, colours, params, progress) -> SaliencyResult``
+  gets the frames (F × n × 3) of the welded surface, its faces and per-vertex RGB in
+  [0, 1] (or None); ``values`` is the per-vertex aggregate over frames and
+  ``per_frame`` (F × n) the map of each frame. ``compute`` stays the one-frame case.
+- ``renders_colours``: the method renders the mesh in its own colours, so the
+  pipeline gives the welded surface the input's colours (vertex colours).
+- ``samples_frames``: its ``Params`` carry ``fps``, ``keyframes`` and ``max_frames``,
+  which say how an animated glTF is sampled into frames.
+- ``oriented``: the map depends on which way is up (its ``Params`` carry ``up``).
+
+``GET /v1/methods`` and the CLI are generated from :data:`REGISTRY`; nothing else
+lists methods by hand.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 from pydantic import BaseModel
@@ -19,14 +41,57 @@ from workers.progress import Progress
 from workers.registry import Registry
 
 
+class SalientPointSet(Protocol):
+    """Salient points a method selected (visual_attention's ``SalientPoints``)."""
+
+    #: Vertex ids of the mesh the method ran on.
+    vertices: np.ndarray
+
+    def to_json(self, to_input: np.ndarray | None = None) -> dict:
+        """JSON-ready body; ``to_input`` (input vertex → surface vertex) adds input ids."""
+        ...
+
+
+@dataclass(frozen=True)
+class SaliencyResult:
+    """What a method's ``compute`` returns (see the module docstring).
+
+    Attributes
+    ----------
+    values : (n,) float64
+        Per-vertex saliency in [0, 1] (for an animated method: the aggregate).
+    salient_points : SalientPointSet or None
+        Points the method selected, if it selects any.
+    notes : dict
+        JSON-ready facts for ``report.json`` (e.g. which features were used).
+    per_frame : (F, n) array or None
+        An animated method's map of every frame.
+    """
+
+    values: np.ndarray
+    salient_points: SalientPointSet | None = None
+    notes: dict[str, Any] = field(default_factory=dict)
+    per_frame: np.ndarray | None = None
+
+
 @dataclass(frozen=True)
 class Method:
+    """A registry entry: the method's parameters, entry points and capabilities."""
+
     name: str
     params: type[BaseModel]
-    compute: Callable[..., np.ndarray]
+    compute: Callable[..., SaliencyResult]
     title: str
     reference: str
-    animated: bool = False
+    compute_animation: Callable[..., SaliencyResult] | None = None
+    renders_colours: bool = False
+    samples_frames: bool = False
+    oriented: bool = False
+
+    @property
+    def animated(self) -> bool:
+        """Whether the method reads every frame of an animation."""
+        return self.compute_animation is not None
 
 
 # Modules imported on first use of the registry; each calls register() at import time.
@@ -118,5 +183,6 @@ def referenced_surface(mesh, method: str) -> ReferencedSurface:
     return ReferencedSurface(v, f, used, diagonal)
 
 
-__all__ = ["Method", "Progress", "REGISTRY", "ReferencedSurface", "register", "methods", "get",
-           "referenced_surface", "surface_arrays"]
+__all__ = ["Method", "Progress", "REGISTRY", "ReferencedSurface", "SaliencyResult",
+           "SalientPointSet", "register", "methods", "get", "referenced_surface",
+           "surface_arrays"]

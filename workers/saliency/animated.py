@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from workers.geometry import bounding_box_diagonal, grid_nodes, mean_curvature, vertex_adjacency
 from workers.geometry.neighbourhoods import _even_kernel_rfftn, _grid_frame, _trilinear
 from workers.progress import Progress, null_progress
-from workers.saliency import Method, register
+from workers.saliency import Method, SaliencyResult, register
 
 FEATURES = ("curvature", "velocity", "acceleration", "hue", "opponency", "luminance")
 MOTION = ("velocity", "acceleration")
@@ -559,22 +559,51 @@ def compute_frames(
                             grid_levels=[float(x) for x in np.asarray(p.levels)[on_grid]])
 
 
+def compute_animation(
+    frames: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    colours: NDArray[np.float64] | None,
+    params: Params,
+    progress: Progress = null_progress,
+) -> SaliencyResult:
+    """Registry entry point for an animation: :func:`compute_frames` as a
+    :class:`~workers.saliency.SaliencyResult` (``values`` the aggregate, ``per_frame``
+    every frame's map, ``notes`` the aggregate, the features used and skipped and the
+    levels summed on the grid).
+
+    Raises
+    ------
+    workers.mesh.errors.MeshError
+        ``degenerate_mesh`` for frames without vertices or faces, with non-finite
+        positions or with every vertex at one point.
+    """
+    from workers.mesh.errors import MeshError
+
+    try:
+        res = compute_frames(frames, faces, colours, params, progress)
+    except ValueError as exc:
+        raise MeshError("degenerate_mesh", str(exc)) from None
+    notes = {"aggregate": "mean over frames" if params.aggregate == "mean" else "max over frames",
+             "features_used": res.used, "features_skipped": res.skipped,
+             "grid_levels_eps": res.grid_levels}
+    return SaliencyResult(res.aggregate, notes=notes, per_frame=res.per_frame)
+
+
 def compute(
     mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
-) -> NDArray[np.float64]:
-    """Registry entry point for one static mesh: the aggregate of a single frame.
+) -> SaliencyResult:
+    """Registry entry point for one static mesh: :func:`compute_animation` of a single
+    frame with the mesh's colours.
 
     With one frame and no colour only the curvature feature remains (13 Fibonacci
-    centre-surround pairs instead of Lee's five scales). The animated pipeline
-    (``workers/pipeline_animated.py``) calls :func:`compute_frames` with every frame
-    and the colours.
+    centre-surround pairs instead of Lee's five scales). The job pipeline calls
+    :func:`compute_animation` with every frame and the colours.
     """
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     from workers.animation.frames import mesh_colours
 
-    result = compute_frames(vertices[None], faces, mesh_colours(mesh), params, progress)
-    return result.aggregate
+    return compute_animation(vertices[None], faces, mesh_colours(mesh), params, progress)
 
 
 METHOD = register(
@@ -582,9 +611,10 @@ METHOD = register(
         name="animated",
         params=Params,
         compute=compute,
+        compute_animation=compute_animation,
         title="Saliency for Animated Meshes with Material Properties (Bulbul et al. 2010)",
         reference="Bulbul, Koca, Capin, Güdükbay. Saliency for animated meshes with "
         "material properties. APGV 2010",
-        animated=True,
+        samples_frames=True,
     )
 )

@@ -39,7 +39,7 @@ from workers.geometry.height_descriptor import height_descriptor
 from workers.geometry.proxy import build_proxy, map_to_full
 from workers.parallel import over_ranges
 from workers.progress import Progress, null_progress, scaled
-from workers.saliency import Method, referenced_surface, register
+from workers.saliency import Method, SaliencyResult, referenced_surface, register
 
 
 class Params(BaseModel):
@@ -353,7 +353,7 @@ def parts(
 
 def compute(
     mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
-) -> NDArray[np.float64]:
+) -> SaliencyResult:
     """Wu et al. 2013 mesh saliency (local contrast + global rarity) of every vertex.
 
     Parameters
@@ -366,7 +366,8 @@ def compute(
 
     Returns
     -------
-    (n_vertices,) ndarray of float64 in [0, 1]; 0 at vertices no face references.
+    SaliencyResult
+        ``values``: (n_vertices,) float64 in [0, 1]; 0 at vertices no face references.
 
     Raises
     ------
@@ -438,7 +439,7 @@ def compute(
     else:
         sal = parts(v, f, params, scaled(progress, 0.0, 0.99)).saliency
     progress(1.0, "done")
-    return surface.scatter(sal)
+    return SaliencyResult(surface.scatter(sal))
 
 
 METHOD = register(

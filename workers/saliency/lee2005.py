@@ -29,7 +29,7 @@ from workers.geometry import (
     vertex_adjacency,
 )
 from workers.progress import Progress, null_progress, scaled
-from workers.saliency import Method, referenced_surface, register
+from workers.saliency import Method, SaliencyResult, referenced_surface, register
 
 # Relative level (to the RMS curvature) below which a centre-surround difference is
 # treated as summation round-off.
@@ -214,7 +214,7 @@ def centre_surround_maps(
 
 def compute(
     mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
-) -> NDArray[np.float64]:
+) -> SaliencyResult:
     """Lee et al. 2005 mesh saliency of every vertex, in [0, 1].
 
     Parameters
@@ -229,7 +229,8 @@ def compute(
 
     Returns
     -------
-    (n_vertices,) ndarray of float64
+    SaliencyResult
+        ``values``: (n_vertices,) float64
         Saliency min–max normalised to [0, 1]; all zeros when every centre-surround
         map is constant (e.g. a mesh smaller than the neighbourhoods, or one of
         constant curvature evaluated exactly). Unreferenced vertices get 0.
@@ -287,7 +288,7 @@ def compute(
     progress(0.85, "normalise")
     saliency = combine_maps(maps, np.asarray(mesh.faces, dtype=np.int64), params)
     progress(1.0, "done")
-    return saliency
+    return SaliencyResult(saliency)
 
 
 def combine_maps(

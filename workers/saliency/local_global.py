@@ -59,7 +59,7 @@ from workers.geometry.proxy import (
 from workers.mesh.errors import MeshError
 from workers.parallel import over_ranges
 from workers.progress import Progress, null_progress, scaled
-from workers.saliency import Method, referenced_surface, register
+from workers.saliency import Method, SaliencyResult, referenced_surface, register
 
 
 class Params(BaseModel):
@@ -637,7 +637,7 @@ def _graph_proxy(
 
 def compute(
     mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
-) -> NDArray[np.float64]:
+) -> SaliencyResult:
     """Local-to-global saliency of every vertex, in [0, 1].
 
     Parameters
@@ -650,7 +650,8 @@ def compute(
 
     Returns
     -------
-    (n_vertices,) ndarray of float64
+    SaliencyResult
+        ``values``: (n_vertices,) float64
         S = I + αS (Eq. 7) min–max normalised to [0, 1]; 0 at unreferenced vertices.
 
     Raises
@@ -786,7 +787,7 @@ def compute(
             progress(0.9, "map to full mesh")
             s = map_to_full(proxy, s_proxy, f, params.smoothing_iterations)
     progress(1.0, "done")
-    return surface.scatter(minmax_normalise(s))
+    return SaliencyResult(surface.scatter(minmax_normalise(s)))
 
 
 METHOD = register(

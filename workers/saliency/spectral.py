@@ -44,7 +44,7 @@ from workers.geometry.normalisation import minmax_normalise
 from workers.geometry.proxy import Proxy, build_proxy, map_to_full, nearest_vertices
 from workers.metrics.distance import SurfaceDistance, sample_surface
 from workers.progress import Progress, null_progress, scaled
-from workers.saliency import Method, referenced_surface, register
+from workers.saliency import Method, SaliencyResult, referenced_surface, register
 
 # An eigenvalue |λ| at or below this is a null mode (one per connected component), and
 # consecutive eigenvalues closer than this form one (numerically) degenerate cluster;
@@ -620,7 +620,7 @@ def _canonical(vertices: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def compute(
     mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
-) -> NDArray[np.float64]:
+) -> SaliencyResult:
     """Spectral mesh saliency of every vertex, in [0, 1].
 
     Parameters
@@ -633,7 +633,8 @@ def compute(
 
     Returns
     -------
-    (n_vertices,) ndarray of float64
+    SaliencyResult
+        ``values``: (n_vertices,) float64
         Min–max normalised log saliency; all zeros when the scale saliency is zero
         everywhere; 0 at vertices no face references.
 
@@ -868,7 +869,7 @@ def compute(
     progress(0.97, "log")
     out = surface.scatter(final_log(summed, p.log_floor))
     progress(1.0, "done")
-    return out
+    return SaliencyResult(out)
 
 
 def _smoothed_scale_saliency(mesh: trimesh.Trimesh, p: Params, progress: Progress):

@@ -72,6 +72,9 @@ class Simplifier:
     #: attribute seams when given corner wedges; :func:`workers.simplify.lod.lod_chain`
     #: uses it when present and otherwise calls ``simplify`` level after level.
     chain: Callable[..., list[SimplifiedMesh]] | None = None
+    #: Its ``Params`` has ``points`` (vertex ids to keep); a job whose driving method
+    #: selected salient points fills it in when the spec left it unset.
+    takes_points: bool = False
 
 
 # Modules imported on first use of the registry; each calls register() at import time.

@@ -570,5 +570,6 @@ register(
         reference="Rouhafzay & Cretu, visual-attention model, Sec. 3.8 (Eq. 10) and 3.9",
         needs_saliency=True,
         chain=_preserve_chain,
+        takes_points=True,
     )
 )

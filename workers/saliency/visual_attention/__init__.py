@@ -19,7 +19,7 @@ salient_points
     Sec. 3.6 iterative salient-point selection.
 method
     Sec. 3.5–3.7 on the mesh: :class:`MethodParams` (``Params`` of the registered
-    method), :func:`analyse`, :func:`compute`, :class:`SalientPoints`, :class:`SalientMap`.
+    method), :func:`analyse`, :func:`compute`, :class:`SalientPoints`.
 training
     Training an SVM from a folder of meshes with fixation files (``salience
     train-attention``).
@@ -39,7 +39,6 @@ from workers.saliency.visual_attention.combine import (
 from workers.saliency.visual_attention.conspicuity import compute_conspicuity_maps
 from workers.saliency.visual_attention.method import (
     AttentionResult,
-    SalientMap,
     SalientPoints,
     analyse,
     compute,
@@ -60,6 +59,8 @@ METHOD = register(
         name="visual_attention",
         params=MethodParams,
         compute=compute,
+        renders_colours=True,
+        oriented=True,
         title="Visual-attention saliency from rendered views (Rouhafzay & Cretu)",
         reference=(
             "Rouhafzay & Cretu, Perceptually improved 3D object representation based on "
@@ -74,7 +75,6 @@ __all__ = [
     "AttentionResult",
     "AttentionSVM",
     "MethodParams",
-    "SalientMap",
     "SalientPoints",
     "analyse",
     "compute",

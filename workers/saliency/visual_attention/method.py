@@ -19,16 +19,16 @@ Sec. 3.6 point selection) to the ray-cast renderer of :mod:`workers.render`:
    (see :func:`analyse`, Notes).
 
 :func:`analyse` returns everything (:class:`AttentionResult`); :func:`compute` is the
-registry's ``compute(mesh, params, progress)``, returning the per-vertex map as a
-:class:`SalientMap` — an ``ndarray`` that also carries the salient points, which the job
-pipeline writes to ``salient_points.json`` and hands to the ``preserve`` simplifier.
+registry's ``compute(mesh, params, progress)``, returning the per-vertex map and the
+salient points as a :class:`~workers.saliency.SaliencyResult`; the job pipeline writes
+the points to ``salient_points.json`` and hands them to the ``preserve`` simplifier.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import ClassVar, Literal
+from typing import Literal
 
 import numpy as np
 import trimesh
@@ -39,7 +39,7 @@ from workers.mesh.errors import MeshError
 from workers.progress import Progress, null_progress, scaled
 from workers.render import Renderer, Shading, attention_views, mesh_colouring, render
 from workers.render.views import up_axes
-from workers.saliency import lee2005
+from workers.saliency import SaliencyResult, lee2005
 from workers.saliency.visual_attention.combine import (
     combine_maps,
     euclidean_weights,
@@ -153,9 +153,6 @@ class Params(ImageParams):
         description="Parameters of the lee2005 map rendered as the curvature conspicuity map.",
     )
 
-    #: Tells the job pipeline to give the welded surface the input's colours.
-    renders_colours: ClassVar[bool] = True
-
     @field_validator("interest_points")
     @classmethod
     def _points(cls, v):
@@ -228,21 +225,6 @@ class SalientPoints:
                 item["input_vertex"] = int(first[i])
             points.append(item)
         return {"count": len(points), "points": points}
-
-
-class SalientMap(np.ndarray):
-    """The per-vertex map (an ``ndarray``) carrying the method's :class:`SalientPoints`
-    as ``salient_points`` (numpy's documented "extra attribute" subclass pattern)."""
-
-    salient_points: SalientPoints | None
-
-    def __new__(cls, values: NDArray[np.float64], points: SalientPoints | None):
-        obj = np.asarray(values, dtype=np.float64).view(cls)
-        obj.salient_points = points
-        return obj
-
-    def __array_finalize__(self, obj) -> None:
-        self.salient_points = getattr(obj, "salient_points", None)
 
 
 @dataclass
@@ -665,7 +647,7 @@ def analyse(
     progress(0.0, "curvature")
     if curvature is None:
         try:
-            curvature = lee2005.compute(mesh, p.curvature, scaled(progress, 0.0, 0.15))
+            curvature = lee2005.compute(mesh, p.curvature, scaled(progress, 0.0, 0.15)).values
         except ValueError as exc:
             raise MeshError("degenerate_mesh", f"visual_attention: {exc}") from None
     curvature = np.clip(np.asarray(curvature, dtype=np.float64), 0.0, 1.0)
@@ -849,12 +831,13 @@ def _unique_points(rows, vertices: NDArray[np.float64]) -> SalientPoints:
 
 
 def compute(mesh: trimesh.Trimesh, params: Params, progress: Progress = null_progress
-            ) -> SalientMap:
-    """Per-vertex visual-attention saliency in [0, 1], carrying the salient points.
+            ) -> SaliencyResult:
+    """Per-vertex visual-attention saliency in [0, 1], with the salient points.
 
     The registry's entry point: :func:`analyse` with the configured SVM model (if any),
-    its per-vertex map returned as a :class:`SalientMap` whose ``salient_points`` the
-    job pipeline writes to ``salient_points.json`` and passes to ``preserve``.
+    its per-vertex map as ``values`` and its :class:`SalientPoints` as
+    ``salient_points``, which the job pipeline writes to ``salient_points.json`` and
+    passes to ``preserve``.
     See :func:`analyse` for the readings of the paper.
 
     References
@@ -864,4 +847,4 @@ def compute(mesh: trimesh.Trimesh, params: Params, progress: Progress = null_pro
        model (``../shared/papers/000_ba7fe5c332a2713e.txt``), Sec. 3.1–3.7.
     """
     result = analyse(mesh, params, progress)
-    return SalientMap(result.saliency, result.points)
+    return SaliencyResult(result.saliency, salient_points=result.points)

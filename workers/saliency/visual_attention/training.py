@@ -110,7 +110,8 @@ def view_pairs(
 
     p = params or Params()
     progress(0.0, "curvature")
-    curvature = np.clip(lee2005.compute(mesh, p.curvature, scaled(progress, 0.0, 0.2)), 0, 1)
+    curvature = np.clip(lee2005.compute(mesh, p.curvature, scaled(progress, 0.0, 0.2)).values,
+                        0, 1)
     renderer = Renderer(mesh, up=p.up)
     colouring = mesh_colouring(mesh)
     vs = attention_views()

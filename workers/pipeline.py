@@ -82,17 +82,15 @@ def run_pipeline(
     progress(0.0, "load")
     with timer.stage("load"):
         if animation:
-            from workers.animation.frames import DEFAULT_FPS, load_animation
+            from workers.animation.frames import load_animation
 
-            # The first method that samples frames says how a glTF animation is sampled.
+            # The first method that samples frames says how a glTF animation is sampled
+            # (else load_animation's defaults).
             sampling = next((spec.params(n) for n, m in chosen.items() if m.samples_frames),
                             None)
-            anim = load_animation(
-                input_path, input_format,
-                fps=sampling.fps if sampling else DEFAULT_FPS,
-                keyframes=sampling.keyframes if sampling else False,
-                max_frames=sampling.max_frames if sampling else 600,
-            )
+            anim = load_animation(input_path, input_format, **(
+                {"fps": sampling.fps, "keyframes": sampling.keyframes,
+                 "max_frames": sampling.max_frames} if sampling else {}))
             base, load_notes = anim.base, anim.notes
         else:
             loaded = load_mesh(input_path, input_format, resources)

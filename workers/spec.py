@@ -24,8 +24,9 @@ from workers.saliency import methods
 #: 5: spectral reads Eq. 9 elementwise and smooths its bank along normals;
 #: 6: the engine sweeps the cheap collapses of levels that start with >= 500K faces;
 #: 7: spectral's proxy size is chosen by the mesh; 8: spectral decomposes 1,000-vertex
-#: proxies in float32).
-PIPELINE_VERSION = "8"
+#: proxies in float32; 9: a static method on an animation sees the surface in the
+#: input's colours and writes salient_points.json, as on a static mesh).
+PIPELINE_VERSION = "9"
 
 
 class SpecError(ValueError):

@@ -29,7 +29,7 @@ diagonal) and the salient-region error (mean distance from the original's
 top-20 % salient region to the LOD), with saliency from
 ``workers.saliency.get("lee2005")``. Targets: salient-region error ≥ 30 % below
 ``qem``'s, global mean ≤ 1.1× ``qem``'s. These meshes are below the engine's
-``_SWEEP_MIN_FACES``, so their LODs are in greedy order (what the sweeps cost
+``Schedule.sweep_min_faces``, so their LODs are in greedy order (what the sweeps cost
 in error on the 1M mesh is in the engine's Notes).
 
 Inputs are read from ../shared/data and never copied into the repository.
@@ -80,16 +80,10 @@ def saliency_of(mesh: trimesh.Trimesh) -> np.ndarray:
     return method.compute(mesh, method.params(), null_progress)
 
 
-@contextmanager
 def greedy_order():
     """The engine without its sweep phase: every collapse in exact key order (the
-    engine before sweeps; ``engine._GREEDY_SHARE`` = 1)."""
-    saved = engine._GREEDY_SHARE
-    engine._GREEDY_SHARE = 1.0
-    try:
-        yield
-    finally:
-        engine._GREEDY_SHARE = saved
+    engine before sweeps; ``Schedule.greedy_share`` = 1)."""
+    return engine.scheduling(greedy_share=1.0)
 
 
 def interleaved(fns: dict, repeats: int) -> dict:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+from functools import partial
+
 import numpy as np
 import pytest
 import trimesh
@@ -11,7 +14,7 @@ from workers.mesh.repair import prepare_surface
 from workers.progress import null_progress
 from workers.simplify import SimplifiedMesh, get, simplifiers
 from workers.simplify.attributes import surface_wedges, transfer_attributes
-from workers.simplify.engine import collapse
+from workers.simplify.engine import collapse, scheduling
 from workers.simplify.guided import PreserveParams, preserved_vertices
 from workers.simplify.lod import lod_chain
 
@@ -137,19 +140,17 @@ def test_qem_meets_the_target_where_fast_simplification_stops_short():
 
 
 @pytest.mark.parametrize("sweeps", [False, True], ids=["greedy", "sweeps"])
-def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump, sweeps, monkeypatch):
-    if sweeps:  # the sweep phase (which large levels take) alone, for the whole level
-        from workers.simplify import engine
-
-        monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
-        monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", 1)
-        monkeypatch.setattr(engine, "_GREEDY_SHARE", 0.0)
+def test_weighted_keeps_more_vertices_on_the_salient_bump_than_qem(bump, sweeps):
+    # sweeps: the sweep phase (which large levels take) alone, for the whole level
+    schedule = (dict(parallel_min_faces=1, sweep_min_faces=1, greedy_share=0.0) if sweeps
+                else {})  # fmt: skip
     mesh, saliency = bump
     on_bump = bump_vertices(mesh)
     counts = {}
     for name in ("qem", "saliency_weighted", "blended"):
         s = get(name)
-        lod = s.simplify(mesh, saliency, 500, s.params(), null_progress)
+        with scheduling(**schedule):
+            lod = s.simplify(mesh, saliency, 500, s.params(), null_progress)
         counts[name] = int(on_bump[lod.source].sum())
     assert counts["saliency_weighted"] > 2 * counts["qem"]
     assert counts["blended"] > counts["qem"]
@@ -548,38 +549,41 @@ def _lod_vertex_of(out, lod):
 def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
     # The heap build scores each edge once for both endpoints; check it against
     # scoring every vertex's edges on its own.
-    from workers.simplify import engine
+    from workers.simplify.engine.heap import H0
+    from workers.simplify.engine.layout import build_refs
+    from workers.simplify.engine.loop import rebuild_heap
+    from workers.simplify.engine.quadrics import edge_key, face_quadrics
 
     mesh, sal = bump
     v = (mesh.vertices - mesh.vertices.mean(0)) / 3.0
     f = np.asarray(mesh.faces, dtype=np.int32)
     n, m = len(v), len(f)
     alive_f = np.ones(m, dtype=bool)
-    vstart, vcount, ref_face, _, _ = engine._build_refs(f, alive_f, n, 0)
+    vstart, vcount, ref_face, _, _ = build_refs(f, alive_f, n, 0)
     w = 1.0 + 99.0 * sal
     Q = np.empty((n, 10))
-    engine._face_quadrics(v, f, w, 1000.0, vstart, vcount, ref_face, Q,
-                          np.zeros((1, 3), dtype=np.int64), False, np.zeros(n, dtype=bool),
-                          np.zeros(n, dtype=bool), 0, n)  # fmt: skip
+    face_quadrics(v, f, w, 1000.0, vstart, vcount, ref_face, Q,
+                  np.zeros((1, 3), dtype=np.int64), False, np.zeros(n, dtype=bool),
+                  np.zeros(n, dtype=bool), 0, n)  # fmt: skip
     blocked = np.zeros(n, dtype=bool)
     blocked[:5] = True
     bestkey = np.full(n, np.inf)
     partner = np.full(n, -1, dtype=np.int64)
-    H = np.empty((n + engine._H0 + 1, 2), dtype=np.int64)
+    H = np.empty((n + H0 + 1, 2), dtype=np.int64)
     hpos = np.full(n, -1, dtype=np.int32)
     seam = np.zeros(n, dtype=bool)
     key2 = np.full(n, np.inf)
     partner2 = np.full(n, -1, dtype=np.int64)
-    size = engine._rebuild_heap(v, Q, sal, seam, f, alive_f, vstart, vcount, ref_face,
-                                np.ones(n, dtype=bool), blocked, bestkey, partner, key2,
-                                partner2, H, hpos, 1.0, 0.0, 0, n)  # fmt: skip
+    size = rebuild_heap(v, Q, sal, seam, f, alive_f, vstart, vcount, ref_face,
+                        np.ones(n, dtype=bool), blocked, bestkey, partner, key2, partner2, H,
+                        hpos, 1.0, 0.0, 0, n)  # fmt: skip
     tq, tp = np.empty(10), np.empty(3)
     nbrs = [set() for _ in range(n)]
     for a, b in mesh.edges_unique:
         nbrs[a].add(b)
         nbrs[b].add(a)
     for x in range(n):
-        keys = [engine._edge_key(Q, v, sal, seam, x, y, 1.0, 0.0, tq, tp)
+        keys = [edge_key(Q, v, sal, seam, x, y, 1.0, 0.0, tq, tp)
                 for y in nbrs[x] if not blocked[y]]  # fmt: skip
         if blocked[x]:
             assert hpos[x] == -1
@@ -588,10 +592,10 @@ def test_initial_best_edge_of_every_vertex_is_its_cheapest_edge(bump):
         # ... and its second best edge the second cheapest
         assert np.isclose(key2[x], sorted(keys)[1], rtol=1e-12, atol=0.0)
         assert partner2[x] != partner[x]
-        key = engine._edge_key(Q, v, sal, seam, x, partner[x], 1.0, 0.0, tq, tp)
+        key = edge_key(Q, v, sal, seam, x, partner[x], 1.0, 0.0, tq, tp)
         assert np.isclose(key, bestkey[x], rtol=1e-12)
     assert size == int((~blocked).sum())
-    top = H[engine._H0, 1]
+    top = H[H0, 1]
     assert bestkey[top] == bestkey[~blocked].min()
 
 
@@ -615,22 +619,11 @@ def test_engine_takes_any_integer_face_dtype_and_returns_int64(bump):
 
 @pytest.fixture
 def partitioned(monkeypatch):
-    """Engine runs take the two-thread partitioned pass even on small meshes;
-    returns the list of whether each call of the pass ran."""
-    from workers.simplify import engine
-
-    monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
-    monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", 1)  # and its sweep phase
+    """Engine runs take the two-thread partitioned pass even on small meshes (and
+    its sweep phase); yields the list of whether each level's pass ran."""
     monkeypatch.setenv("SALIENCE_THREADS", "2")
-    ran: list[bool] = []
-    original = engine._Kernel.partitioned
-
-    def spy(self, *args, **kwargs):
-        ran.append(original(self, *args, **kwargs))
-        return ran[-1]
-
-    monkeypatch.setattr(engine._Kernel, "partitioned", spy)
-    return ran
+    with scheduling(parallel_min_faces=1, sweep_min_faces=1) as trace:
+        yield trace.partitioned
 
 
 @pytest.fixture(scope="module")
@@ -664,8 +657,9 @@ def test_partitioned_pass_keeps_targets_topology_and_determinism(bump20k, partit
 
 def _bump_errors(name, settings):
     """(Hausdorff mean, salient-region mean) of ``name`` to 1/12 of the faces on three
-    bumped 20K-face spheres, once after each callable of ``settings`` (which sets up
-    the run: threads, engine constants). Returns an array (bump, setting, metric)."""
+    bumped 20K-face spheres, once inside each context of ``settings`` (callables
+    returning a context manager that sets up the run: threads, engine schedule).
+    Returns an array (bump, setting, metric)."""
     from workers.metrics import error_report
 
     s = get(name)
@@ -677,8 +671,8 @@ def _bump_errors(name, settings):
         sal = np.exp(-((np.arccos(np.clip(unit @ d, -1, 1)) / 0.3) ** 2))
         row = []
         for setup in settings:
-            setup()
-            lod = s.simplify(mesh, sal, len(mesh.faces) // 12, s.params(), null_progress)
+            with setup():
+                lod = s.simplify(mesh, sal, len(mesh.faces) // 12, s.params(), null_progress)
             rep = error_report(mesh, sal, trimesh.Trimesh(lod.vertices, lod.faces,
                                                           process=False))  # fmt: skip
             row.append((rep["hausdorff"]["mean"], rep["salient_region"]["mean"]))
@@ -692,13 +686,13 @@ def test_partitioned_pass_has_the_error_of_one_heap(partitioned, name, monkeypat
     # and the band, in another order; on a sphere, where near-equal keys abound,
     # any change of order moves the error of one run by up to ±9 % (measured), so
     # the check is over three bumps: no bias, and no run far off.
-    from workers.simplify import engine
-
-    monkeypatch.setattr(engine, "_GREEDY_SHARE", 1.0)  # no sweeps: rounds against one heap
+    @contextmanager
     def threads(n):
-        return lambda: monkeypatch.setenv("SALIENCE_THREADS", n)
+        monkeypatch.setenv("SALIENCE_THREADS", n)
+        with scheduling(greedy_share=1.0):  # no sweeps: rounds against one heap
+            yield
 
-    errors = _bump_errors(name, [threads("1"), threads("2")])
+    errors = _bump_errors(name, [partial(threads, "1"), partial(threads, "2")])
     assert partitioned == [True, True, True]
     ratios = errors[:, 1] / errors[:, 0]
     assert np.all(ratios < 1.2)
@@ -711,25 +705,19 @@ def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
     # the last tenth of each level's collapses are greedy. Same bounds as the
     # partitioned pass against one heap (single runs on a sphere move by up to ±9 %
     # with any change of order): no bias, and no run far off.
-    from workers.simplify import engine
-
     monkeypatch.setenv("SALIENCE_THREADS", "1")
-    monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)  # sweep these small meshes too
-    monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", 1)
-    swept = []
-    original = engine._Kernel.run
+    greedy: list[int] = []
+    swept: list[int] = []
 
-    def spy(self, *args, sweep=None, **kwargs):
-        if sweep is not None:
-            swept.append(True)
-        return original(self, *args, sweep=sweep, **kwargs)
+    @contextmanager
+    def share(x, record):
+        # sweep these small meshes too; record the faces each sweep run removed
+        with scheduling(parallel_min_faces=1, sweep_min_faces=1, greedy_share=x) as trace:
+            yield
+        record += trace.swept
 
-    monkeypatch.setattr(engine._Kernel, "run", spy)
-    def share(x):
-        return lambda: monkeypatch.setattr(engine, "_GREEDY_SHARE", x)
-
-    errors = _bump_errors(name, [share(1.0), share(0.1)])
-    assert len(swept) >= 3  # the sweeps ran (and only in the second setting)
+    errors = _bump_errors(name, [partial(share, 1.0, greedy), partial(share, 0.1, swept)])
+    assert len(swept) >= 3 and greedy == []  # the sweeps ran, only in the second setting
     ratios = errors[:, 1] / errors[:, 0]
     assert np.all(ratios < 1.2)
     assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
@@ -738,29 +726,15 @@ def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
 def test_sweeps_take_most_of_a_large_level_and_leave_the_last_tenth_to_the_heap(
     bump20k, monkeypatch
 ):
-    from workers.simplify import engine
-
     monkeypatch.setenv("SALIENCE_THREADS", "1")
-    monkeypatch.setattr(engine, "_PARALLEL_MIN_FACES", 1)
-    faces_before = []
-    original = engine._Kernel.run
-
-    def spy(self, H, state, *args, sweep=None, **kwargs):
-        if sweep is not None:
-            faces_before.append(int(state[1]))
-            code = original(self, H, state, *args, sweep=sweep, **kwargs)
-            removed.append(faces_before[-1] - int(state[1]))
-            return code
-        return original(self, H, state, *args, **kwargs)
-
-    removed: list[int] = []
-    monkeypatch.setattr(engine._Kernel, "run", spy)
     mesh, saliency = bump20k
     target = 2000
-    get("saliency_weighted").simplify(mesh, saliency, target, None, null_progress)
-    assert removed == []  # a level that starts below _SWEEP_MIN_FACES is all greedy
-    monkeypatch.setattr(engine, "_SWEEP_MIN_FACES", len(mesh.faces))
-    lod = get("saliency_weighted").simplify(mesh, saliency, target, None, null_progress)
+    with scheduling(parallel_min_faces=1) as trace:
+        get("saliency_weighted").simplify(mesh, saliency, target, None, null_progress)
+    assert trace.swept == []  # a level that starts below sweep_min_faces is all greedy
+    with scheduling(parallel_min_faces=1, sweep_min_faces=len(mesh.faces)) as trace:
+        lod = get("saliency_weighted").simplify(mesh, saliency, target, None, null_progress)
+    removed = trace.swept
     assert len(removed) >= 2  # several passes, each with a raised key limit
     level = len(mesh.faces) - target
     # the sweeps stop when a tenth of the level is left, or a pass stalls
@@ -780,18 +754,15 @@ def test_partitioned_pass_keeps_preserved_vertices(bump, partitioned):
     assert np.allclose(lod.vertices[idx], mesh.vertices[np.flatnonzero(locked)])
 
 
-def test_partitioned_levels_of_a_chain_stay_closed_and_manifold(bump20k, partitioned,
-                                                                monkeypatch):  # fmt: skip
+def test_partitioned_levels_of_a_chain_stay_closed_and_manifold(bump20k, partitioned):
     # Each level partitions again, starting from the previous level's heap and refs
     # (here without compacting the refs first, so the runs' regions must start
     # after everything the previous level appended).
-    from workers.simplify import engine
-
-    monkeypatch.setattr(engine, "_PARTITION_FREE_REFS", 0)
     mesh, saliency = bump20k
     targets = [12000, 6000, 3000, 1500]
     for name in ENGINE:
-        chain = lod_chain(mesh, saliency, targets, get(name))
+        with scheduling(partition_free_refs=0):
+            chain = lod_chain(mesh, saliency, targets, get(name))
         for target, lod in zip(targets, chain, strict=True):
             assert abs(len(lod.faces) - target) <= 0.01 * target
             out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)

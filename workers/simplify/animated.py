@@ -272,10 +272,11 @@ def consistent_lods(
     version = np.zeros(n, dtype=np.int64)
     progress(0.05, "collapses")
     ordered = np.array(sorted((max(int(t), 4) for t in targets), reverse=True), dtype=np.int64)
-    vstart, vcount, ref_face, ref_corner, used = refs
+    # The collapses rewrite their refs; placement reads the input's (``refs``).
+    vstart, vcount, ref_face, ref_corner = (a.copy() for a in refs[:4])
     s_faces, s_face_alive, s_alive, s_parent = _simplify(
         Q, pos, sal, edges, faces_w.copy(), np.ones(m, dtype=np.bool_), vstart, vcount, ref_face,
-        ref_corner, used, alive, nonmanifold, boundary, parent, version, ordered, cq, cs,
+        ref_corner, refs[4], alive, nonmanifold, boundary, parent, version, ordered, cq, cs,
         flip_cos)  # fmt: skip
     progress(0.6, "placement")
     structure = []

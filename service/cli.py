@@ -99,18 +99,33 @@ def cmd_serve(args) -> int:
     import uvicorn
 
     from workers.config import load_settings
+    from workers.lifetime import PoolBusy
 
     settings = load_settings()
     if args.host not in ("127.0.0.1", "localhost", "::1") and not settings.api_keys:
         log.warning("serving on %s without SALIENCE_API_KEYS: anyone who can reach it can "
                     "submit jobs", args.host)
+    lock = None
+    if args.workers > 0:
+        try:  # before the port is bound: a second pool refuses, and says why
+            lock = _pool_lock(settings)
+        except PoolBusy as exc:
+            print(f"salience serve: {exc}", file=sys.stderr)
+            return 3
     stop = threading.Event()
     worker: list[subprocess.Popen] = []
 
     def start_worker():
-        cmd = [sys.executable, "-m", "service.cli", "worker", "--workers", str(args.workers)]
+        # The pool dies with this process (--parent-pid: a parent-death signal), and
+        # shares its pool lock (--lock-fd), so the lock is free only once both are gone.
+        cmd = [sys.executable, "-m", "service.cli", "worker", "--workers", str(args.workers),
+               "--parent-pid", str(os.getpid())]
+        fds: tuple[int, ...] = ()
+        if lock is not None:
+            cmd += ["--lock-fd", str(lock.fd)]
+            fds = (lock.fd,)
         # Its own process group, so that a stuck pool can be killed whole below.
-        worker[:] = [subprocess.Popen(cmd, process_group=0)]
+        worker[:] = [subprocess.Popen(cmd, process_group=0, pass_fds=fds)]
 
     def supervise():
         while not stop.wait(1.0):
@@ -145,10 +160,34 @@ def cmd_serve(args) -> int:
 def cmd_worker(args) -> int:
     _apply_data_dir(args)
     from workers.config import load_settings
+    from workers.lifetime import PoolBusy, PoolLock, die_with_parent
     from workers.queue import run_consumer
 
-    run_consumer(load_settings(), args.workers)
+    if args.parent_pid is not None:  # started by `salience serve`: stop when it goes
+        die_with_parent(signal.SIGTERM, args.parent_pid)
+    settings = load_settings()
+    try:
+        if args.lock_fd is not None:
+            lock = PoolLock.inherited(args.lock_fd, settings.data_dir)
+        else:
+            lock = _pool_lock(settings)
+    except PoolBusy as exc:
+        print(f"salience worker: {exc}", file=sys.stderr)
+        return 3
+    try:
+        run_consumer(settings, args.workers)
+    finally:
+        if lock is not None:
+            lock.release()
     return 0
+
+
+def _pool_lock(settings):
+    """The data directory's pool lock where the queue is the SQLite file in it (one pool
+    per queue file); None on Redis, where pools on several hosts share one queue."""
+    from workers.lifetime import PoolLock
+
+    return None if settings.redis_url else PoolLock.acquire(settings.data_dir)
 
 
 def cmd_run(args) -> int:
@@ -367,6 +406,9 @@ def parser() -> argparse.ArgumentParser:
     w = sub.add_parser("worker", help="worker processes only (scale-out)")
     w.add_argument("--workers", type=int, default=int(os.environ.get("SALIENCE_WORKERS", "2")))
     w.add_argument("--data-dir")
+    # Set by `salience serve` for the pool it starts.
+    w.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
+    w.add_argument("--lock-fd", type=int, help=argparse.SUPPRESS)
     w.set_defaults(func=cmd_worker)
 
     r = sub.add_parser("run", help="run the pipeline on one mesh in this process")

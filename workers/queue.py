@@ -17,9 +17,10 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 
 from huey import Huey, RedisHuey, SqliteHuey
-from huey.consumer import Consumer, ConsumerStopped
+from huey.consumer import Consumer, ConsumerStopped, Scheduler, Worker
 
 from workers.config import Settings, available_cores, load_settings
+from workers.lifetime import die_with_parent
 from workers.store.blobs import BlobStore
 from workers.store.jobstore import JobStore
 
@@ -55,7 +56,6 @@ class Queue:
                 settings.queue_name, filename=str(settings.queue_path), results=False, timeout=30
             )
         self.task = self.huey.task(name=TASK_NAME)(_run_job_task)
-        self.huey.on_startup()(_worker_started)
         self._enqueue_lock = threading.Lock() if not settings.redis_url else nullcontext()
         self._inherited: list = []
         if not settings.redis_url:  # see JobStore: locks must not cross fork() held
@@ -119,14 +119,6 @@ def _context() -> Context:
     return _worker_context
 
 
-def _worker_started() -> None:
-    # A worker process must not outlive its consumer (nothing would restart or stop
-    # it); a job it was running is recovered by the lease reaper like any lost job.
-    from workers.runner import die_with_parent
-
-    die_with_parent(signal.SIGKILL)
-
-
 def _run_job_task(job_id: str) -> None:
     from workers.runner import execute_job
 
@@ -134,6 +126,37 @@ def _run_job_task(job_id: str) -> None:
 
 
 # The consumer ------------------------------------------------------------------------
+
+_consumer_pid: int | None = None
+
+
+def _die_with_consumer() -> None:
+    """In a process Huey forked (a worker, the scheduler): die when the consumer does.
+
+    Nothing would stop or restart a worker or scheduler whose consumer is gone, and
+    an orphaned pool keeps taking jobs beside the next one. A job a worker was running
+    is recovered by the lease reaper like any lost job.
+    """
+    die_with_parent(signal.SIGKILL, _consumer_pid)
+
+
+class _Worker(Worker):
+    def initialize(self):
+        _die_with_consumer()
+        super().initialize()
+
+
+class _Scheduler(Scheduler):
+    # Huey starts its scheduler as a process too, and runs no start-up hook there.
+    def initialize(self):
+        _die_with_consumer()
+        super().initialize()
+
+
+class _Consumer(Consumer):
+    worker_class = _Worker
+    scheduler_class = _Scheduler
+
 
 
 def reap_once(ctx: Context) -> None:
@@ -172,7 +195,7 @@ def _reaper_loop(ctx: Context, stop: threading.Event) -> None:
 
 def run_consumer(settings: Settings, processes: int) -> None:
     """Run ``processes`` worker processes until SIGINT/SIGTERM, plus the lease reaper."""
-    global _worker_context
+    global _worker_context, _consumer_pid
     # Each worker process's jobs get their share of the cores (unless set): threads
     # beyond it only contend with the other workers' jobs.
     os.environ.setdefault("SALIENCE_THREADS", str(max(1, available_cores() // max(processes, 1))))
@@ -187,7 +210,8 @@ def run_consumer(settings: Settings, processes: int) -> None:
     gc.freeze()  # keep the inherited heap out of the children's collections (runner.py)
     ctx = make_context(settings)
     _worker_context = ctx
-    consumer = Consumer(
+    _consumer_pid = os.getpid()
+    consumer = _Consumer(
         ctx.queue.huey,
         workers=processes,
         worker_type="process",

@@ -10,7 +10,6 @@ death signal) and the reaper in the consumer re-queues the job once the lease la
 
 from __future__ import annotations
 
-import ctypes
 import gc
 import logging
 import multiprocessing
@@ -22,22 +21,14 @@ import time
 import traceback
 from typing import Any
 
+from workers.lifetime import die_with_parent
 from workers.queue import Context
 from workers.spec import ResolvedSpec
 from workers.store.jobstore import CANCELLED, RUNNING
 
 log = logging.getLogger("salience.runner")
 
-_PR_SET_PDEATHSIG = 1
 _PROGRESS_WRITE_INTERVAL_S = 0.5
-
-
-def die_with_parent(sig: int = signal.SIGKILL) -> None:
-    """Ask the kernel to send ``sig`` to this process when its parent dies (Linux)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, int(sig))
-    except OSError:  # not Linux: the supervisor's kill on exit still covers normal paths
-        pass
 
 
 def _child(conn, input_path: str, input_format: str, spec: dict, out_dir: str) -> None:
@@ -73,6 +64,7 @@ def _fork_child(input_path: str, input_format: str, spec: dict, out_dir: str):
     # copy-on-write duplicates the pages they live on: 5-8% slower jobs (measured on
     # a 100K-face lee2005 job, benchmarks/service_overhead.py).
     gc.freeze()
+    worker_pid = os.getpid()
     pid = os.fork()
     if pid == 0:  # child
         code = 0
@@ -80,7 +72,7 @@ def _fork_child(input_path: str, input_format: str, spec: dict, out_dir: str):
             recv.close()
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            die_with_parent()
+            die_with_parent(signal.SIGKILL, worker_pid)
             _child(send, input_path, input_format, spec, out_dir)
         except BaseException:
             code = 1

@@ -223,10 +223,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         The record stays (status ``cancelled`` if it was still active) so the client can
         see what happened.
         """
-        _job_or_404(job_id, owner)
+        rec = _job_or_404(job_id, owner)
         ctx.store.cancel(job_id)
         ctx.blobs.delete_artifacts(job_id)
         ctx.store.mark_artifacts_deleted(job_id)
+        ctx.release_upload(rec["input_path"])  # with the last job that refers to it
         return job_from_record(_job_or_404(job_id, owner))
 
     @app.get("/v1/jobs/{job_id}/artifacts/{name}", tags=["jobs"], responses={

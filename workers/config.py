@@ -38,6 +38,12 @@ class Settings:
     max_attempts: int = 2
     workers: int = 2
     attention_model: Path | None = None
+    retention_days: float = 30.0
+
+    @property
+    def retention_s(self) -> float | None:
+        """How long a finished job is kept (None: forever, ``SALIENCE_RETENTION_DAYS=0``)."""
+        return self.retention_days * 86400.0 if self.retention_days > 0 else None
 
     @property
     def queue_path(self) -> Path:
@@ -67,7 +73,18 @@ def load_settings(data_dir: str | os.PathLike | None = None) -> Settings:
         max_attempts=int(_float("MAX_ATTEMPTS", 2)),
         workers=int(_float("WORKERS", 2)),
         attention_model=attention_model_path(),
+        retention_days=_retention_days(),
     )
+
+
+def _retention_days() -> float:
+    """``SALIENCE_RETENTION_DAYS``: finished jobs older than this are deleted with their
+    artifacts and uploads (default 30; 0 keeps them forever)."""
+    days = _float("RETENTION_DAYS", 30)
+    if not days >= 0:  # (also NaN)
+        raise ValueError(f"SALIENCE_RETENTION_DAYS must be 0 (keep forever) or more, "
+                         f"got {_env('RETENTION_DAYS')!r}")
+    return days
 
 
 def attention_model_path() -> Path | None:

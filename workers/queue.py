@@ -21,6 +21,7 @@ from huey.consumer import Consumer, ConsumerStopped, Scheduler, Worker
 
 from workers.config import Settings, available_cores, load_settings
 from workers.lifetime import die_with_parent
+from workers.store import retention
 from workers.store.blobs import BlobStore
 from workers.store.jobstore import JobStore
 
@@ -37,6 +38,10 @@ class Context:
     store: JobStore
     blobs: BlobStore
     queue: Queue
+
+    def release_upload(self, input_path: str | None) -> bool:
+        """Delete an upload once no job refers to it (after a job's deletion)."""
+        return retention.release_upload(self.store, self.blobs, input_path)
 
 
 class Queue:
@@ -185,12 +190,35 @@ def reap_once(ctx: Context) -> None:
             ctx.queue.enqueue(job_id)
 
 
+# Retention runs on every 12th reaper pass (once a minute by default), the sweep of
+# unreferenced uploads (a directory walk) on every 60th of those; both on the first.
+_RETENTION_EVERY = 12
+_SWEEP_EVERY = 60
+
+
+def housekeep_once(ctx: Context, sweep: bool = True) -> None:
+    """Expire finished jobs past ``SALIENCE_RETENTION_DAYS``; with ``sweep``, also
+    delete old uploads that no job refers to (workers/store/retention.py)."""
+    n = retention.expire(ctx.store, ctx.blobs, ctx.settings.retention_s)
+    if n:
+        log.info("deleted %d jobs finished over %g days ago", n, ctx.settings.retention_days)
+    if sweep:
+        retention.sweep_unreferenced(ctx.store, ctx.blobs)
+
+
 def _reaper_loop(ctx: Context, stop: threading.Event) -> None:
+    passes = 0
     while not stop.wait(ctx.settings.reap_interval_s):
         try:
             reap_once(ctx)
         except Exception:  # the reaper must outlive a database hiccup
             log.exception("reaper pass failed")
+        if passes % _RETENTION_EVERY == 0:
+            try:
+                housekeep_once(ctx, sweep=passes % (_RETENTION_EVERY * _SWEEP_EVERY) == 0)
+            except Exception:
+                log.exception("retention pass failed")
+        passes += 1
 
 
 def run_consumer(settings: Settings, processes: int) -> None:

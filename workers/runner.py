@@ -113,6 +113,12 @@ def execute_job(job_id: str, ctx: Context) -> None:
         return
     job = store.get(job_id)
     assert job is not None
+    if not os.path.isfile(job["input_path"]):
+        # Its upload was freed with the last other job that used it, at the moment this
+        # one was submitted (retention.py), or removed by hand.
+        store.fail(job_id, attempt, "input_missing",
+                   "the uploaded mesh of this job is no longer stored; submit it again")
+        return
     out_dir = ctx.blobs.job_dir(job_id)
     shutil.rmtree(out_dir, ignore_errors=True)  # a retry starts from nothing
 

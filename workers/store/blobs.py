@@ -40,6 +40,35 @@ class BlobStore:
             os.replace(temp, final)
         return final
 
+    def delete_upload(self, path: str | os.PathLike) -> bool:
+        """Delete one stored upload (a path under ``uploads/``; anything else is left
+        alone). True when a file was removed."""
+        p = Path(path)
+        try:
+            p.resolve().relative_to(self.uploads.resolve())
+        except ValueError:
+            return False
+        try:
+            p.unlink()
+        except (FileNotFoundError, IsADirectoryError):
+            return False
+        # (The shard folder stays: the door may be moving an upload into it right now.)
+        return True
+
+    def stored_uploads(self, older_than_s: float = 0.0) -> list[Path]:
+        """Every stored upload last written more than ``older_than_s`` ago."""
+        import time
+
+        cutoff = time.time() - older_than_s
+        found = []
+        for p in self.uploads.rglob("*"):
+            try:
+                if p.is_file() and p.stat().st_mtime < cutoff:
+                    found.append(p)
+            except OSError:  # deleted meanwhile
+                pass
+        return found
+
     # artifacts -----------------------------------------------------------------------
     def job_dir(self, job_id: str) -> Path:
         return self.artifacts / job_id

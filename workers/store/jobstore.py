@@ -25,6 +25,7 @@ QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED = (
 )
 STATUSES = (QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELLED)
 ACTIVE = (QUEUED, RUNNING)
+FINISHED = (SUCCEEDED, FAILED, CANCELLED)
 
 metadata = sa.MetaData()
 
@@ -47,7 +48,8 @@ jobs = sa.Table(
     sa.Column("input_format", sa.String(16)),
     sa.Column("input_sha256", sa.String(64)),
     sa.Column("input_size", sa.BigInteger),
-    sa.Column("input_path", sa.String(1024)),
+    # Indexed: an upload is deleted when no job refers to it any more (retention.py).
+    sa.Column("input_path", sa.String(1024), index=True),
     sa.Column("cache_key", sa.String(64), index=True),
     sa.Column("cached_from", sa.String(32)),
     sa.Column("error_code", sa.String(64)),
@@ -135,6 +137,16 @@ class JobStore:
 
     def create_schema(self) -> None:
         metadata.create_all(self.engine)
+        # create_all adds indexes only with a new table; a store made before an index
+        # existed gets it here (IF NOT EXISTS: SQLite and PostgreSQL both have it).
+        for index in jobs.indexes:
+            cols = ", ".join(c.name for c in index.columns)
+            try:
+                with self._begin() as conn:
+                    conn.execute(sa.text(f"CREATE INDEX IF NOT EXISTS {index.name} "
+                                         f"ON {jobs.name} ({cols})"))
+            except sa.exc.DBAPIError:  # another process created it at the same moment
+                pass
 
     def ping(self) -> None:
         with self.engine.connect() as conn:
@@ -183,6 +195,50 @@ class JobStore:
                 .where(jobs.c.id == job_id)
                 .values(artifacts_deleted=True, artifacts=[])
             )
+
+    # retention (workers/store/retention.py) ------------------------------------------
+    def upload_references(self, input_path: str) -> int:
+        """Jobs that still refer to this upload: every record whose artifacts were not
+        deleted (queued and running jobs, and finished ones a cache hit may reuse or a
+        client may still read)."""
+        q = sa.select(sa.func.count()).select_from(jobs).where(
+            jobs.c.input_path == input_path, jobs.c.artifacts_deleted.is_(False))
+        with self.engine.connect() as conn:
+            return int(conn.execute(q).scalar_one())
+
+    def referenced_uploads(self, input_paths: list[str]) -> set[str]:
+        """The subset of ``input_paths`` that some job refers to (as above)."""
+        found: set[str] = set()
+        with self.engine.connect() as conn:
+            for i in range(0, len(input_paths), 500):
+                chunk = input_paths[i:i + 500]
+                q = sa.select(jobs.c.input_path).distinct().where(
+                    jobs.c.input_path.in_(chunk), jobs.c.artifacts_deleted.is_(False))
+                found.update(r[0] for r in conn.execute(q))
+        return found
+
+    def expired(self, finished_before: float, limit: int = 500) -> list[dict[str, Any]]:
+        """Finished jobs (succeeded, failed, cancelled) that finished before the cutoff,
+        oldest first. (``created_at`` bounds the scan: its index; a job finishes after
+        it is created.)"""
+        q = (
+            sa.select(jobs.c.id, jobs.c.input_path)
+            .where(jobs.c.created_at < finished_before, jobs.c.status.in_(FINISHED),
+                   jobs.c.finished_at < finished_before)
+            .order_by(jobs.c.created_at)
+            .limit(limit)
+        )
+        with self.engine.connect() as conn:
+            return [dict(r) for r in conn.execute(q).mappings()]
+
+    def delete_finished(self, job_ids: list[str]) -> int:
+        """Delete these records where they are finished (never an active job's)."""
+        if not job_ids:
+            return 0
+        with self._begin() as conn:
+            res = conn.execute(
+                jobs.delete().where(jobs.c.id.in_(job_ids), jobs.c.status.in_(FINISHED)))
+        return int(res.rowcount)
 
     # reads ---------------------------------------------------------------------------
     def get(self, job_id: str, owner: str | None = None) -> dict[str, Any] | None:

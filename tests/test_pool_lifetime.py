@@ -280,3 +280,26 @@ def test_a_running_pool_expires_old_jobs(tmp_path):
         assert not upload.exists()
     finally:
         server.close()
+
+
+@pytest.mark.slow
+@pytest.mark.scaleout
+def test_deleting_the_last_job_deletes_the_upload_on_postgresql(scaleout):
+    import psycopg
+
+    def input_path(job_id: str) -> Path:
+        with psycopg.connect(scaleout.env["SALIENCE_DATABASE_URL"]) as conn:
+            row = conn.execute("SELECT input_path FROM salience_jobs WHERE id = %s",
+                               (job_id,)).fetchone()
+        return Path(row[0])
+
+    data = _unique_mesh()
+    first = scaleout.wait(scaleout.submit(data, "p.obj", {}).json()["id"])
+    cached = scaleout.submit(data, "p.obj", {}).json()
+    assert first["status"] == "succeeded" and cached["cached_from"] == first["id"]
+    upload = input_path(first["id"])
+    assert upload.is_file() and input_path(cached["id"]) == upload
+    assert scaleout.http.delete(f"/v1/jobs/{first['id']}").status_code == 200
+    assert upload.is_file()
+    assert scaleout.http.delete(f"/v1/jobs/{cached['id']}").status_code == 200
+    assert not upload.exists()

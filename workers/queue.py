@@ -163,7 +163,6 @@ class _Consumer(Consumer):
     scheduler_class = _Scheduler
 
 
-
 def reap_once(ctx: Context) -> None:
     """Recover jobs whose worker vanished, and queued jobs whose message was lost."""
     s = ctx.settings

@@ -219,13 +219,14 @@ def simplify_weighted(
     map, W = s below. It is not the default: the step of λ at the percentile
     leaves the least-salient 30 % of the vertices with weights 100–5000× below
     the rest, so QEM (which only compares weights) spends nearly all collapses
-    there and the global error of the LOD rises above 1.1× plain QEM's on nefertiti
-    at 5 % and 1 % of the faces (the quality table in
+    there and the global error of the LOD rises above 1.1× plain QEM's (nefertiti
+    at 5 % and 1 % of the faces, igea at 1 %: the quality table in
     ``benchmarks/results/simplify.md``); scaling the map cannot change that. The
     default ``'linear'``, W = 1 + (λ − 1)·s, keeps every vertex's weight ≥ 1 and
     still λ at the most salient ones: with the same λ = 100 it meets both quality
     targets (salient-region error ≤ 0.70× and global mean ≤ 1.1× plain QEM's) on
-    every mesh of that table. ``'exponential'`` (W = λ^s) is the third option.
+    every mesh of that table. ``'exponential'`` (W = λ^s) meets them too, with a
+    lower global and a higher salient-region error than 'linear' on every row.
     """
     return _weighted_chain(mesh, saliency, [target_faces], params, progress)[0]
 

@@ -7,8 +7,10 @@ import asyncio
 import hashlib
 import json
 import logging
+import re
 import time
 import uuid
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request, Response
@@ -33,18 +35,40 @@ from service.schemas import (
 from workers.config import Settings, load_settings
 from workers.queue import Context, make_context
 from workers.saliency import methods as method_table
-from workers.spec import JobSpec, SpecError, resolve_spec
+from workers.spec import JobSpec, LodTarget, ResolvedSpec, SpecError, resolve_spec
 
 log = logging.getLogger("salience.service")
 
 Owner = Annotated[str | None, Depends(authenticate)]
 
 _LONG_POLL_S = 0.05
+_LONG_POLL_MAX_S = 0.5
+_JOB_ID = re.compile(r"[0-9a-f]{32}")
+#: Largest ``offset`` of ``GET /v1/jobs`` (SQLite and PostgreSQL take 64-bit offsets;
+#: a bigger number was a 500).
+MAX_OFFSET = 2**31 - 1
+#: Deepest nesting of arrays and objects in a spec (a real one nests four or five).
+MAX_SPEC_DEPTH = 32
 
-# Above this, the truncation check (which may count lines) leaves the event loop.
-_INLINE_CHECK_BYTES = 32 * 1024 * 1024
+_DESCRIPTIONS = {
+    400: "The body is not a complete multipart/form-data message (e.g. cut off before "
+         "its closing boundary).",
+    401: "An API key is required and none, or an unknown one, was given.",
+    404: "No such job (or not the caller's), or no such artifact.",
+    413: "The upload, a form field or the number of parts is over its limit.",
+    415: "Not multipart/form-data, or a file of a format Salience does not read.",
+    422: "A malformed mesh, spec or parameter; the error names the field.",
+    500: "An unexpected error; the body carries a request id that the server's log "
+         "names too.",
+    503: "The job queue is unreachable; the body names the (failed) job that was "
+         "recorded.",
+}
 
-_ERRORS = {s: {"model": ErrorResponse} for s in (401, 404, 413, 415, 422)}
+
+def _responses(*statuses: int) -> dict:
+    """OpenAPI responses of one operation: the given error statuses and 500."""
+    return {s: {"model": ErrorResponse, "description": _DESCRIPTIONS[s]}
+            for s in sorted({*statuses, 500})}
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -64,20 +88,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     errors.install(app)
 
     def _job_or_404(job_id: str, owner: str | None) -> dict:
-        rec = ctx.store.get(job_id, owner if ctx.settings.api_keys else None)
+        # A job id is 32 hex digits; anything else (a NUL byte, 10 kB) is not looked up.
+        rec = None
+        if _JOB_ID.fullmatch(job_id):
+            rec = ctx.store.get(job_id, owner if ctx.settings.api_keys else None)
         if rec is None:
-            raise ApiError(404, "job_not_found", f"no job with id {job_id!r}")
+            raise ApiError(404, "job_not_found", f"no job with id {job_id[:64]!r}")
         return rec
 
     demo.install(app)  # the browser demo at /, its static files and /v1/colormaps
 
-    @app.get("/healthz", response_model=Health, tags=["operations"])
-    def healthz():
+    @app.get("/healthz", response_model=Health, tags=["operations"], responses=_responses())
+    async def healthz():  # on the event loop itself: it answers even when the pool is busy
         """The process is up."""
         return Health(status="ok")
 
     @app.get("/readyz", response_model=Health, tags=["operations"],
-             responses={503: {"model": Health}})
+             responses={**_responses(), 503: {"model": Health}})
     def readyz(response: Response):
         """The job store and the queue are reachable."""
         checks: dict[str, str] = {}
@@ -91,13 +118,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         response.status_code = 200 if ok else 503
         return Health(status="ready" if ok else "unavailable", checks=checks)
 
-    @app.get("/metrics", response_class=PlainTextResponse, tags=["operations"])
+    @app.get("/metrics", response_class=PlainTextResponse, tags=["operations"],
+             responses=_responses(401))
     def metrics(_owner: Owner):
         """Prometheus text exposition: jobs by status, stage durations, queue depth."""
         return PlainTextResponse(render_metrics(ctx),
                                  media_type="text/plain; version=0.0.4; charset=utf-8")
 
-    @app.get("/v1/methods", response_model=MethodList, tags=["methods"])
+    @app.get("/v1/methods", response_model=MethodList, tags=["methods"],
+             responses=_responses(401))
     def list_methods(_owner: Owner):
         """Every registered saliency method, with its parameter schema and defaults."""
         return MethodList(methods=[
@@ -108,7 +137,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ])
 
     @app.post(
-        "/v1/jobs", status_code=202, response_model=Job, tags=["jobs"], responses=_ERRORS,
+        "/v1/jobs", status_code=202, response_model=Job, tags=["jobs"],
+        responses=_responses(400, 401, 413, 415, 422, 503),
         openapi_extra={"requestBody": {"required": True, "content": {"multipart/form-data": {
             "schema": {"type": "object", "required": ["file"], "properties": {
                 "file": {"type": "array", "items": {"type": "string", "format": "binary"},
@@ -132,48 +162,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         temp = ctx.blobs.new_temp(".upload")
         got = await upload.receive(request, temp, ctx.settings.max_upload_bytes)
         body_done = time.perf_counter()
-        try:
-            f = got.file
-            try:
-                raw = json.loads(got.fields["spec"]) if got.fields.get("spec") else {}
-            except json.JSONDecodeError as exc:
-                raise ApiError(422, "invalid_spec", f"spec is not valid JSON: {exc}",
-                               field="spec") from None
-            if not isinstance(raw, dict):
-                raise ApiError(422, "invalid_spec", "spec must be a JSON object", field="spec")
-            try:
-                spec = resolve_spec(raw)
-            except SpecError as exc:
-                raise ApiError(422, "invalid_spec", str(exc),
-                               field=f"spec.{exc.field}" if exc.field else "spec") from None
-            if any(x.format == upload.GZIP for x in got.files):
-                await run_in_threadpool(_gunzip_parts, ctx, got)
-                f = got.file
-                if len(got.files) == 1:
-                    temp = f.path
-            if any(x.format == upload.RESOURCE for x in got.files):  # a .gltf and its files
-                f, temp = await run_in_threadpool(_embed_gltf_parts, ctx, got.files)
-            elif len(got.files) > 1:  # the frames of an animation: stored as one zip
-                f, temp = await run_in_threadpool(_pack_frames, ctx, got.files)
-            if f.format == "zip" and len(got.files) == 1:  # frames, or a folder with a .gltf
-                f, temp = await run_in_threadpool(_gltf_in_zip, ctx, f, temp)
-            try:
-                if f.size > _INLINE_CHECK_BYTES:
-                    await run_in_threadpool(formats.check_complete, temp, f.format)
-                else:
-                    formats.check_complete(temp, f.format)
-            except formats.MalformedUpload as exc:
-                raise ApiError(422, getattr(exc, "api_code", "malformed_mesh"), str(exc),
-                               field="file") from None
-            path = ctx.blobs.adopt_upload(temp, f.sha256, f.format)
-        finally:
-            temp.unlink(missing_ok=True)
-            upload.discard(got)
+        # Everything after the last byte that reads, inflates, parses or hashes the upload
+        # runs in the thread pool: on the event loop it would stall every other request.
+        spec, f, path, created = await run_in_threadpool(_intake, ctx, got, temp)
         # Run on the event loop, not in the thread pool: these are a few quick SQLite or
         # PostgreSQL statements, and a pool thread would wait for the GIL behind every
         # concurrent upload being parsed (p95 ~160 ms instead of ~8 ms at 20 × 5 MB;
         # benchmarks/service_overhead.py).
-        rec = _submit(ctx, owner, f, path, spec)
+        try:
+            rec = _submit(ctx, owner, f, path, spec)
+        except BaseException:
+            if created:  # a refused submission leaves no upload behind
+                path.unlink(missing_ok=True)
+            raise
         job = job_from_record(rec)
         response.headers["Location"] = job.url
         # What the server spent after the last byte arrived (benchmarks/service_overhead.py).
@@ -181,10 +182,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             f"after-upload;dur={(time.perf_counter() - body_done) * 1000:.2f}")
         return job
 
-    @app.get("/v1/jobs", response_model=JobList, tags=["jobs"])
+    @app.get("/v1/jobs", response_model=JobList, tags=["jobs"], responses=_responses(401, 422))
     def list_jobs(request: Request, owner: Owner,
                   limit: Annotated[int, Query(ge=1, le=200)] = 20,
-                  offset: Annotated[int, Query(ge=0)] = 0,
+                  offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
                   status: Annotated[str | None, Query(
                       pattern="^(queued|running|succeeded|failed|cancelled)$")] = None):
         """Jobs, newest first."""
@@ -196,27 +197,34 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JobList(jobs=[job_from_record(r) for r in rows], total=total, limit=limit,
                        offset=offset, next=nxt)
 
-    @app.get("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"], responses=_ERRORS)
+    @app.get("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"],
+             responses=_responses(401, 404, 422))
     async def get_job(job_id: str, owner: Owner,
                       wait: Annotated[float, Query(
-                          ge=0, le=60, description="Long poll: wait up to this many seconds "
+                          ge=0, le=60, allow_inf_nan=False,
+                          description="Long poll: wait up to this many seconds "
                           "for the job to finish before answering (0: answer now).")] = 0):
         """Status, progress, timings, statistics, error and artifacts of one job."""
-        rec = _job_or_404(job_id, owner)
+        rec = await run_in_threadpool(_job_or_404, job_id, owner)
         deadline = time.monotonic() + wait
-        # A long poll checks one indexed column every 50 ms: far cheaper for the machine
-        # than clients re-fetching the whole record (which competes with the workers).
+        # A long poll checks one indexed column, first every 50 ms and then less often
+        # (up to every 0.5 s), in the thread pool: the store's driver is synchronous, and
+        # 200 waiting clients querying on the event loop stalled it (and overran their
+        # deadline); the last check falls on the deadline.
+        interval = _LONG_POLL_S
         while rec["status"] in ("queued", "running") and time.monotonic() < deadline:
-            await asyncio.sleep(min(_LONG_POLL_S, max(deadline - time.monotonic(), 0)))
-            if ctx.store.status(job_id) not in ("queued", "running"):
-                rec = _job_or_404(job_id, owner)
+            await asyncio.sleep(min(interval, max(deadline - time.monotonic(), 0)))
+            interval = min(interval * 1.5, _LONG_POLL_MAX_S)
+            if await run_in_threadpool(ctx.store.status, job_id) not in ("queued", "running"):
+                rec = await run_in_threadpool(_job_or_404, job_id, owner)
                 break
         else:
             if wait:
-                rec = _job_or_404(job_id, owner)
+                rec = await run_in_threadpool(_job_or_404, job_id, owner)
         return job_from_record(rec)
 
-    @app.delete("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"], responses=_ERRORS)
+    @app.delete("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"],
+                responses=_responses(401, 404))
     def delete_job(job_id: str, owner: Owner):
         """Cancel a queued or running job, and delete the job's artifacts.
 
@@ -231,7 +239,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.get("/v1/jobs/{job_id}/artifacts/{name}", tags=["jobs"], responses={
         200: {"content": {"model/gltf-binary": {}, "application/json": {},
-                          "application/octet-stream": {}, "image/png": {}}}, **_ERRORS})
+                          "application/octet-stream": {}, "image/png": {}}},
+        **_responses(401, 404)})
     def get_artifact(job_id: str, name: str, owner: Owner):
         """Download one artifact (``saliency.glb``, ``saliency.npz``, ``report.json``,
         ``thumbnail.png``, ``lod1.glb``, …)."""
@@ -244,7 +253,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                            f"job {job_id} has no artifact {name!r} (artifacts: {have})")
         return FileResponse(path, media_type=known[name]["media_type"], filename=name)
 
-    @app.get("/v1/simplifiers", response_model=SimplifierList, tags=["methods"])
+    @app.get("/v1/simplifiers", response_model=SimplifierList, tags=["methods"],
+             responses=_responses(401))
     def list_simplifiers(_owner: Owner):
         """Every registered simplifier for LODs, with its parameter schema and defaults."""
         from workers.simplify import simplifiers
@@ -257,12 +267,95 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             for s in simplifiers().values()
         ])
 
-    @app.get("/v1/spec-schema", tags=["methods"])
+    @app.get("/v1/spec-schema", tags=["methods"], responses=_responses(401))
     def spec_schema(_owner: Owner):
         """JSON Schema of the job spec sent as the ``spec`` part of ``POST /v1/jobs``."""
         return JobSpec.model_json_schema()
 
     return app
+
+
+def _intake(ctx: Context, got: upload.Received, temp: Path):
+    """A received body → (resolved spec, the file a job stores, its blob, whether this call
+    created that blob). Run in the thread pool: parses the spec, unpacks gzip parts,
+    embeds a glTF's files, packs frames, checks the upload is whole and adopts it into the
+    blob store; every temporary file is gone afterwards, whatever is raised."""
+    try:
+        spec = _parse_spec(got.fields.get("spec"))
+        f = got.file
+        if any(x.format == upload.GZIP for x in got.files):
+            _gunzip_parts(ctx, got)
+            f = got.file
+            if len(got.files) == 1:
+                temp = f.path
+        if any(x.format == upload.RESOURCE for x in got.files):  # a .gltf and its files
+            f, temp = _embed_gltf_parts(ctx, got.files)
+        elif len(got.files) > 1:  # the frames of an animation: stored as one zip
+            f, temp = _pack_frames(ctx, got.files)
+        if f.format == "zip" and len(got.files) == 1:  # frames, or a folder with a .gltf
+            f, temp = _gltf_in_zip(ctx, f, temp)
+        try:
+            formats.check_complete(temp, f.format)
+        except formats.MalformedUpload as exc:
+            raise ApiError(422, getattr(exc, "api_code", "malformed_mesh"), str(exc),
+                           field="file") from None
+        _check_lods(spec, formats.triangle_count(temp, f.format) if spec.lods else None)
+        f.filename = upload.safe_name(f.filename)
+        created = not ctx.blobs.upload_path(f.sha256, f.format).exists()
+        path = ctx.blobs.adopt_upload(temp, f.sha256, f.format)
+        return spec, f, path, created
+    finally:
+        temp.unlink(missing_ok=True)
+        upload.discard(got)
+
+
+def _parse_spec(text: str | None) -> ResolvedSpec:
+    """The ``spec`` part → a resolved spec, or ApiError 422 ``invalid_spec`` naming the
+    field (JSON that is not an object, NaN or Infinity, nested over
+    :data:`MAX_SPEC_DEPTH`, or a spec error)."""
+
+    def no_constants(name: str):
+        raise ApiError(422, "invalid_spec", f"spec is not valid JSON: {name} is not a JSON "
+                       "number", field="spec")
+
+    raw: object = {}
+    if text:
+        try:
+            raw = json.loads(text, parse_constant=no_constants)
+            deep = formats.too_deep(raw, MAX_SPEC_DEPTH)
+        except json.JSONDecodeError as exc:
+            raise ApiError(422, "invalid_spec", f"spec is not valid JSON: {exc}",
+                           field="spec") from None
+        except RecursionError:
+            deep = True
+        if deep:
+            raise ApiError(422, "invalid_spec", "spec nests arrays and objects more than "
+                           f"{MAX_SPEC_DEPTH} levels deep", field="spec")
+    if not isinstance(raw, dict):
+        raise ApiError(422, "invalid_spec", "spec must be a JSON object", field="spec")
+    try:
+        return resolve_spec(raw)
+    except SpecError as exc:
+        raise ApiError(422, "invalid_spec", str(exc),
+                       field=f"spec.{exc.field}" if exc.field else "spec") from None
+
+
+def _check_lods(spec: ResolvedSpec, triangles: int | None) -> None:
+    """Refuse (422 ``lod_too_large``) a level asking for as many faces as the upload has
+    triangles, or more, where the door knows that count (else the worker fails the job
+    with the same code, ``workers.pipeline.lod_targets``). The welded surface has at most
+    that many faces, so such a level can never be built."""
+    if triangles is None:
+        return
+    for i, lod in enumerate(spec.lods):
+        faces = lod.faces if isinstance(lod, LodTarget) else int(round(lod * triangles))
+        if faces >= triangles:
+            asked = f"{faces} faces" + ("" if isinstance(lod, LodTarget) else f" ({lod:g} × "
+                                        f"{triangles})")
+            raise ApiError(422, "lod_too_large",
+                           f"LOD {i + 1} asks for {asked} but the mesh has only {triangles} "
+                           "faces; a level must have fewer faces than the one above it",
+                           field=f"spec.lods.{i}")
 
 
 def _pack_frames(ctx: Context, files: list[upload.ReceivedFile]):
@@ -383,6 +476,13 @@ def _submit(ctx: Context, owner, f: upload.ReceivedFile, path, spec) -> dict:
     try:
         ctx.queue.enqueue(rec["id"])
     except Exception as exc:
-        ctx.store.fail(rec["id"], None, "queue_unavailable", f"could not queue the job: {exc}")
-        raise ApiError(503, "queue_unavailable", f"the job queue is unreachable: {exc}") from None
+        # The record stays, failed, and the 503 names it: the client can see it and retry.
+        log.error("could not queue job %s: %s: %s", rec["id"], type(exc).__name__, exc)
+        ctx.store.fail(rec["id"], None, "queue_unavailable",
+                       f"could not queue the job: the job queue was unreachable "
+                       f"({type(exc).__name__})")
+        raise ApiError(503, "queue_unavailable",
+                       f"the job queue is unreachable ({type(exc).__name__}); job {rec['id']} "
+                       "was recorded as failed: submit again later",
+                       job_id=rec["id"]) from None
     return rec

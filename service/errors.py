@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import uuid
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -18,24 +19,25 @@ _CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_f
 
 class ApiError(Exception):
     def __init__(self, status: int, code: str, message: str, field: str | None = None,
-                 headers: dict[str, str] | None = None):
+                 headers: dict[str, str] | None = None, job_id: str | None = None):
         super().__init__(message)
         self.status, self.code, self.message, self.field = status, code, message, field
-        self.headers = headers
+        self.headers, self.job_id = headers, job_id
 
 
-def error_body(code: str, message: str, field: str | None = None) -> dict:
+def error_body(code: str, message: str, field: str | None = None, **extra: str | None) -> dict:
     err: dict = {"code": code, "message": message}
     if field:
         err["field"] = field
+    err.update({k: v for k, v in extra.items() if v})
     return {"error": err}
 
 
 def install(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(_: Request, exc: ApiError):
-        return JSONResponse(error_body(exc.code, exc.message, exc.field), status_code=exc.status,
-                            headers=exc.headers)
+        return JSONResponse(error_body(exc.code, exc.message, exc.field, job_id=exc.job_id),
+                            status_code=exc.status, headers=exc.headers)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException):
@@ -51,7 +53,13 @@ def install(app: FastAPI) -> None:
                             status_code=422)
 
     @app.exception_handler(Exception)
-    async def _unexpected(_: Request, exc: Exception):
-        log.exception("unhandled error")
-        return JSONResponse(error_body("internal_error", f"{type(exc).__name__}: {exc}"),
-                            status_code=500)
+    async def _unexpected(request: Request, exc: Exception):
+        # The client gets an id to quote and nothing else: an exception's text may hold
+        # SQL, its parameters, paths or another caller's data. The log has the detail.
+        request_id = uuid.uuid4().hex
+        log.error("unhandled error, request_id=%s, %s %s", request_id, request.method,
+                  request.url.path, exc_info=exc)
+        return JSONResponse(
+            error_body("internal_error", "an unexpected error occurred on the server; quote "
+                       f"request_id {request_id} when reporting it", request_id=request_id),
+            status_code=500, headers={"X-Request-ID": request_id})

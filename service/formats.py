@@ -25,6 +25,10 @@ HEAD_SIZE = 4096
 # checked); the worker parses it anyway.
 _MAX_JSON_PARSE = 64 * 1024 * 1024
 _PLY_MAX_HEADER = 64 * 1024
+#: Deepest nesting of arrays and objects accepted in a glTF's JSON. Real files nest a
+#: handful of levels (extras a few more); Python's parser and anything walking the
+#: document recursively fail near 1,000.
+MAX_JSON_DEPTH = 64
 
 
 @dataclass(frozen=True)
@@ -400,9 +404,33 @@ def _parse_json(data: bytes, what: str) -> dict[str, Any]:
         raise MalformedUpload(
             f"{what} is not valid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
         ) from None
+    except RecursionError:
+        value = _TOO_DEEP
+    if value is _TOO_DEEP or too_deep(value, MAX_JSON_DEPTH):
+        raise MalformedUpload(f"{what} nests arrays and objects more than {MAX_JSON_DEPTH} "
+                              "levels deep")
     if not isinstance(value, dict):
         raise MalformedUpload(f"{what} is not a JSON object")
     return value
+
+
+_TOO_DEEP = object()
+
+
+def too_deep(value: Any, limit: int) -> bool:
+    """Whether a parsed JSON value nests arrays and objects more than ``limit`` levels
+    (``[]`` is one level, a scalar none); walked without recursion."""
+    if not isinstance(value, (dict, list)):
+        return False
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        for child in item.values() if isinstance(item, dict) else item:
+            if isinstance(child, (dict, list)):
+                if depth >= limit:
+                    return True
+                stack.append((child, depth + 1))
+    return False
 
 
 def _data_uri_length(uri: str) -> int | None:
@@ -470,6 +498,28 @@ def _complete_stl(path: str) -> None:
         f"binary STL declares {count} triangles (84 + 50 x {count} = {84 + 50 * count} bytes) "
         f"but the upload has {size} bytes"
     )
+
+
+def triangle_count(path: str | os.PathLike[str], fmt: str) -> int | None:
+    """The number of triangles an upload holds, where the door knows it exactly (STL:
+    binary from its header, ASCII by counting ``endfacet``), else None. A welded surface
+    has at most this many faces, so a level of detail asking for as many is refused at
+    the door (``lod_too_large``); other formats declare polygons or nothing, and the
+    worker decides."""
+    if fmt != "stl":
+        return None
+    path = os.fspath(path)
+    size = os.path.getsize(path)
+    head = _read_at(path, 0, HEAD_SIZE)
+    if size >= 84 and size == 84 + 50 * struct.unpack_from("<I", head, 80)[0]:
+        return struct.unpack_from("<I", head, 80)[0]
+    count, carry = 0, b""
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            data = (carry + chunk).lower()
+            count += data.count(b"endfacet")
+            carry = chunk[-7:]  # a word cut by the chunk border is counted in the next
+    return count
 
 
 _PLY_SIZES = {

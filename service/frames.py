@@ -88,9 +88,10 @@ def check_archive(path: str | os.PathLike[str]) -> int:
         except zipsafe.ArchiveError as exc:
             raise FrameError(exc.code, exc.message) from None
         ref = None
+        budget = zipsafe.InflateBudget(os.path.getsize(path))
         for k, info in enumerate(members):
             try:
-                data = zipsafe.read_member(archive, info)
+                data = zipsafe.read_member(archive, info, budget)
             except zipsafe.ArchiveError as exc:
                 raise FrameError(exc.code, exc.message) from None
             except (zipfile.BadZipFile, OSError, EOFError) as exc:

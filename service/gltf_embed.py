@@ -27,6 +27,7 @@ from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
 
+from service.formats import MAX_JSON_DEPTH, too_deep
 from workers.animation import zipsafe
 
 #: File name endings of the parts an upload may carry beside a .gltf.
@@ -60,8 +61,14 @@ def _relative_path(kind: str, i: int, uri: str) -> str:
 def _parse(data: bytes) -> dict | None:
     try:
         gltf = json.loads(data.decode("utf-8-sig"))
+        deep = too_deep(gltf, MAX_JSON_DEPTH)
     except (UnicodeDecodeError, json.JSONDecodeError):
         return None  # not glTF JSON: the format checks say what is wrong with it
+    except RecursionError:
+        deep = True
+    if deep:
+        raise EmbedError(f"JSON nests arrays and objects more than {MAX_JSON_DEPTH} levels "
+                         "deep")
     return gltf if isinstance(gltf, dict) else None
 
 
@@ -190,12 +197,15 @@ def embed_from_zip(path: Path) -> tuple[str, bytes] | None:
                 member[kind, i] = by_name[name]
         for info in member.values():
             zipsafe.check_member(info)
+        zipsafe.check_total([gltf_info, *set(member.values())])
+        budget = zipsafe.InflateBudget(path.stat().st_size)
         total = gltf_info.file_size + sum(info.file_size for info in set(member.values()))
         if total > zipsafe.MAX_UNCOMPRESSED_BYTES:
             raise zipsafe.ArchiveError("archive_too_large",
                                        f"the glTF and its files uncompress to {total / 2**20:.0f} "
                                        f"MiB; the limit is "
                                        f"{zipsafe.MAX_UNCOMPRESSED_BYTES / 2**20:.0f} MiB")
-        data = _embed(gltf, lambda kind, i, _: zipsafe.read_member(archive, member[kind, i]),
+        data = _embed(gltf,
+                      lambda kind, i, _: zipsafe.read_member(archive, member[kind, i], budget),
                       set(member))  # fmt: skip
     return PurePosixPath(gltf_info.filename).name, data

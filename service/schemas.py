@@ -14,6 +14,10 @@ class ErrorDetail(BaseModel):
     code: str = Field(description="Machine-readable error code, e.g. 'unparseable_mesh'.")
     message: str = Field(description="What went wrong, in words.")
     field: str | None = Field(default=None, description="The offending field, when known.")
+    request_id: str | None = Field(
+        default=None, description="On a 500: the id the server's log names the error by.")
+    job_id: str | None = Field(
+        default=None, description="On a 503 from POST /v1/jobs: the job recorded as failed.")
 
 
 class ErrorResponse(BaseModel):

@@ -8,6 +8,7 @@ as the bytes show it, and hashes the file while it is written (content addressin
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from service import formats
 from service.errors import ApiError
 from service.gltf_embed import RESOURCE_SUFFIXES
+from workers.animation.zipsafe import MAX_FRAME_FILES
 
 FILE_FIELD = "file"
 #: ``ReceivedFile.format`` of a part that is not a mesh but may be a glTF's buffer or image.
@@ -26,6 +28,39 @@ GZIP = "gzip"
 TEXT_FIELDS = ("spec",)
 _MAX_TEXT = 1 << 20
 _SNIFF = 4096
+#: Most parts one body may have: the frames of the largest animation, and each text field.
+#: Counted while the body streams in, so a body of thousands of tiny parts is refused at
+#: the first one over (HTTP 413 ``too_many_parts``), not after all of it arrived.
+MAX_PARTS = MAX_FRAME_FILES + len(TEXT_FIELDS)
+#: Longest file name kept (characters); a longer one is cut, keeping its extensions.
+MAX_FILENAME = 255
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+_EXTENSIONS = re.compile(r"(\.[A-Za-z0-9]{1,10}){1,2}$")
+
+
+def clean_filename(name: str) -> str:
+    """The client's file name as stored: its last path segment, at most
+    :data:`MAX_FILENAME` characters (cut in the middle so that the extensions, e.g.
+    ``.obj.gz``, stay). A name with a control character (NUL, newline, ...) is refused
+    (422 ``invalid_filename``): no real file is named so, and it would reach logs and
+    the job store verbatim."""
+    if _CONTROL.search(name):
+        raise ApiError(422, "invalid_filename",
+                       f"the file name {safe_name(name)[:80]!r} contains control characters",
+                       field=FILE_FIELD)
+    return safe_name(name)
+
+
+def safe_name(name: str) -> str:
+    """A name fit for the job store and logs: control characters replaced by U+FFFD, at
+    most :data:`MAX_FILENAME` characters (also for names the door makes itself: a zip
+    member's, ``a.obj (+9 frames)``)."""
+    name = _CONTROL.sub("\ufffd", name)
+    if len(name) > MAX_FILENAME:
+        match = _EXTENSIONS.search(name)
+        tail = match.group(0) if match else ""
+        name = name[: MAX_FILENAME - len(tail)] + tail
+    return name or "upload"
 
 
 @dataclass
@@ -66,9 +101,19 @@ class _Collector:
         self._sniffed = False
         self._current: ReceivedFile | None = None
         self._total = 0
+        self._parts = 0
+        self._seen_text: set[str] = set()
+        #: Set when the parser reaches the closing boundary: a body cut off before it
+        #: is incomplete (its last part's bytes, size and hash are not all there).
+        self.complete = False
 
     # headers
     def on_part_begin(self):
+        self._parts += 1
+        if self._parts > MAX_PARTS:
+            raise ApiError(413, "too_many_parts",
+                           f"the body has more than {MAX_PARTS} parts (at most "
+                           f"{MAX_FRAME_FILES} files and one 'spec')")
         self._headers, self._name, self._filename = {}, "", None
         self._text = bytearray()
 
@@ -95,16 +140,22 @@ class _Collector:
             # Several 'file' parts are the frames of an animation (packed by the caller).
             i = len(self.result.files)
             path = self.temp if i == 0 else self.temp.with_name(f"{self.temp.name}.{i}")
-            self._current = ReceivedFile(filename=Path(self._filename).name or "upload",
-                                         path=path)
+            name = clean_filename(Path(self._filename).name or "upload")
+            self._current = ReceivedFile(filename=name, path=path)
             self.result.files.append(self._current)
             self._head, self._sniffed = bytearray(), False
             self._fh = open(path, "wb")
             self._hash = hashlib.sha256()
         elif self._name not in TEXT_FIELDS:
             raise ApiError(422, "invalid_request",
-                           f"unexpected form field {self._name!r}; expected 'file' and 'spec'",
+                           f"unexpected form field {safe_name(self._name)[:80]!r}; expected "
+                           "'file' and 'spec'", field=safe_name(self._name)[:80])
+        elif self._name in self._seen_text:
+            raise ApiError(422, "invalid_request",
+                           f"the form field {self._name!r} is given twice; send it once",
                            field=self._name)
+        else:
+            self._seen_text.add(self._name)
 
     # body
     def on_part_data(self, data, start, end):
@@ -147,6 +198,9 @@ class _Collector:
             except UnicodeDecodeError:
                 raise ApiError(422, "invalid_spec", f"form field {self._name!r} is not UTF-8",
                                field=self._name) from None
+
+    def on_end(self):
+        self.complete = True
 
     def close(self):
         if self._fh is not None:
@@ -200,7 +254,7 @@ async def receive(request: Request, temp: Path, max_bytes: int) -> Received:
     collector = _Collector(temp, max_bytes)
     callbacks = {name: getattr(collector, name) for name in (
         "on_part_begin", "on_part_data", "on_part_end", "on_header_field", "on_header_value",
-        "on_header_end", "on_headers_finished")}
+        "on_header_end", "on_headers_finished", "on_end")}
     parser = MultipartParser(opts[b"boundary"], callbacks)
     try:
         async for chunk in request.stream():
@@ -214,6 +268,12 @@ async def receive(request: Request, temp: Path, max_bytes: int) -> Received:
         collector.close()
         discard(collector.result)
         raise ApiError(400, "bad_request", f"could not parse the multipart body: {exc}") from None
+    if not collector.complete:
+        collector.close()
+        discard(collector.result)
+        raise ApiError(400, "incomplete_body",
+                       "the multipart body ends before its closing boundary: the upload was "
+                       "cut off (send the whole body, ending with --BOUNDARY--)")
     if collector.result.file is None:
         raise ApiError(422, "invalid_request", "no 'file' part: upload the mesh as 'file'",
                        field=FILE_FIELD)

@@ -40,7 +40,7 @@ class SpecError(ValueError):
 class SimplifierSpec(BaseModel):
     """Which simplifier builds the LODs, driven by which saliency map."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     name: str = Field(
         default="saliency_weighted", description="A simplifier (see GET /v1/simplifiers)."
@@ -54,7 +54,7 @@ class SimplifierSpec(BaseModel):
 
 
 class LodTarget(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     faces: int = Field(ge=4, description="Target face count of this level.")
 
@@ -62,7 +62,7 @@ class LodTarget(BaseModel):
 class ThumbnailSpec(BaseModel):
     """Size of the ``thumbnail.png`` / ``thumbnail_saliency.png`` artifacts."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     width: int = Field(default=256, ge=16, le=2048, description="Width in pixels.")
     height: int = Field(default=192, ge=16, le=2048, description="Height in pixels.")
@@ -74,9 +74,11 @@ class ThumbnailSpec(BaseModel):
 
 
 class JobSpec(BaseModel):
-    """A saliency job. Unknown fields are rejected so typos do not pass silently."""
+    """A saliency job. Unknown fields are rejected so typos do not pass silently, and
+    values are not coerced (strict: ``"cache": "no"`` or ``"lods": ["0.5"]`` are errors,
+    not ``False`` and ``0.5``; an integer is still a number)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     methods: dict[str, dict[str, Any]] | list[str] = Field(
         default_factory=lambda: {"lee2005": {}},
@@ -157,13 +159,62 @@ def _loc(loc: tuple) -> str:
     return ".".join(str(p) for p in loc)
 
 
+#: JobSpec's two unions: where the branch tag sits in an error's ``loc``, the branch each
+#: JSON type of the value selects, and what to say when no branch fits its type.
+_UNIONS = {
+    "methods": (1, {list: "list", dict: "dict"},
+                "must be a list of method names or an object mapping each method name to "
+                "its parameters"),
+    "lods": (2, {dict: "LodTarget", float: "float", int: "float"},
+             'a level is a ratio in (0, 1) or {"faces": N}'),
+}
+#: Clearer words for the commonest errors inside a union member.
+_MEMBER_MESSAGES = {
+    ("methods", "list", "string_type"):
+        'a method name must be a string (give parameters as an object: {"name": {...}})',
+    ("methods", "dict", "dict_type"): "a method's parameters must be an object",
+}
+
+
+def _spec_error(exc: ValidationError, raw: Any) -> SpecError:
+    """The first error of a JobSpec validation, named by the field as the caller wrote it.
+
+    Pydantic reports a value that fits no member of a union once per member, with the
+    member's type in the path (``lods.0.float``, ``methods.dict[str,dict[str,any]]``);
+    here only the member that the value's JSON type selects is reported, without that
+    path segment, and a value of a type no member takes gets one plain sentence.
+    """
+    errors = exc.errors()
+    err = errors[0]
+    loc = tuple(err["loc"])
+    union = _UNIONS.get(loc[0]) if loc and isinstance(loc[0], str) else None
+    if union is None or len(loc) <= union[0]:
+        return SpecError(_loc(loc), err["msg"])
+    at, branches, plain = union
+    value: Any = raw if isinstance(raw, dict) else {}
+    for part in loc[:at]:
+        try:
+            value = value[part]
+        except (KeyError, IndexError, TypeError):
+            value = None
+            break
+    branch = None if isinstance(value, bool) else branches.get(type(value))
+    if branch is not None:
+        for e in errors:
+            eloc = tuple(e["loc"])
+            if eloc[:at] == loc[:at] and len(eloc) > at and str(eloc[at]).startswith(branch):
+                msg = _MEMBER_MESSAGES.get((loc[0], branch, e["type"]), e["msg"])
+                return SpecError(_loc(eloc[:at] + eloc[at + 1:]), msg)
+    shown = json.dumps(value)[:60] if value is not None else "null"
+    return SpecError(_loc(loc[:at]), f"{plain}; got {shown}")
+
+
 def resolve_spec(raw: dict[str, Any] | JobSpec | None) -> ResolvedSpec:
     """Validate a spec and resolve defaults. Raises :class:`SpecError` naming the field."""
     try:
         spec = raw if isinstance(raw, JobSpec) else JobSpec.model_validate(raw or {})
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise SpecError(_loc(err["loc"]), err["msg"]) from None
+        raise _spec_error(exc, raw) from None
     requested = spec.methods
     if isinstance(requested, list):
         requested = {name: {} for name in requested}

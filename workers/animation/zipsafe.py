@@ -111,6 +111,7 @@ def frame_members(archive: zipfile.ZipFile) -> tuple[list[zipfile.ZipInfo], list
         )
     for i in members:
         check_member(i)
+    check_total(members)
     suffixes = {PurePosixPath(i.filename).suffix.lower() for i in members}
     if len(suffixes) > 1:
         raise ArchiveError(
@@ -137,8 +138,44 @@ def check_member(info: zipfile.ZipInfo) -> None:
         )
 
 
-def read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:
-    """A member's bytes, never more than its declared size (a lying header cannot inflate)."""
+def check_total(members: list[zipfile.ZipInfo]) -> None:
+    """Refuse members that together are compressed more than :data:`MAX_RATIO` : 1
+    (``archive_too_large``), once they uncompress to more than 1 MiB: the per-member
+    rule lets small members be, and a hundred 1 MB members of zeros pack into 157 KB."""
+    size = sum(i.file_size for i in members)
+    packed = sum(i.compress_size for i in members)
+    if size > 1 << 20 and size > MAX_RATIO * max(packed, 1):
+        raise ArchiveError(
+            "archive_too_large",
+            f"the archive's {len(members)} files are compressed {size / max(packed, 1):.0f}:1 "
+            f"in all ({size / 2**20:.0f} MiB from {packed / 2**10:.0f} KiB; limit "
+            f"{MAX_RATIO}:1)",
+        )
+
+
+class InflateBudget:
+    """Bytes an archive's reads may still inflate, counted as they stream
+    (:func:`read_member`): at most :data:`MAX_RATIO` times the archive's size and
+    never more than :data:`MAX_UNCOMPRESSED_BYTES`, whatever the headers declare."""
+
+    def __init__(self, archive_size: int) -> None:
+        self.left = min(MAX_UNCOMPRESSED_BYTES, MAX_RATIO * max(archive_size, 1 << 20))
+
+    def take(self, n: int, name: str) -> None:
+        self.left -= n
+        if self.left < 0:
+            raise ArchiveError(
+                "archive_too_large",
+                f"reading archive member {name!r} inflates the archive beyond its budget "
+                f"({MAX_RATIO}:1 of its size, at most "
+                f"{MAX_UNCOMPRESSED_BYTES / 2**20:.0f} MiB in all)",
+            )
+
+
+def read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo,
+                budget: InflateBudget | None = None) -> bytes:
+    """A member's bytes, never more than its declared size (a lying header cannot
+    inflate), nor more than ``budget`` has left (for all reads of one archive)."""
     out = bytearray()
     with archive.open(info) as fh:
         while chunk := fh.read(1 << 20):
@@ -148,4 +185,6 @@ def read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:
                     "unsafe_archive",
                     f"archive member {info.filename!r} inflates beyond its declared size",
                 )
+            if budget is not None:
+                budget.take(len(chunk), info.filename)
     return bytes(out)

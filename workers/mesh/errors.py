@@ -15,6 +15,8 @@ CODES: dict[str, str] = {
     "empty_mesh": "the file parsed but holds no vertices or no triangle mesh",
     "no_faces": "the file has vertices but no faces (a point cloud or lines)",
     "non_finite": "some vertex coordinates are NaN or infinite",
+    "coordinates_too_large": "some vertex coordinates are beyond the float32 range that "
+    "glTF positions have (about ±3.4e38): areas and lengths would overflow",
     "bad_face_index": "a face refers to a vertex index outside the vertex list",
     "degenerate_mesh": "nothing usable remains after dropping degenerate and duplicate faces",
     "frame_mismatch": "a frame of an animation has other vertices or faces than frame 0",
@@ -24,6 +26,7 @@ CODES: dict[str, str] = {
     "mixed_frames": "a frame archive mixes mesh formats",
     "animation_too_large": "frames × vertices exceeds the animation size limit",
     "bad_interest_points": "interest / salient point ids are out of range, or none is visible",
+    "lod_too_large": "a level of detail asks for as many faces as the level above it, or more",
     "attention_model": "visual_attention's SVM model is missing, unreadable or not configured",
 }
 

@@ -317,6 +317,10 @@ def _first_rows(mask: np.ndarray) -> tuple[int, int]:
     return len(rows), int(rows[0]) if len(rows) else -1
 
 
+#: Largest coordinate magnitude accepted: float32's maximum (glTF positions are float32).
+_MAX_COORDINATE = float(np.finfo(np.float32).max)
+
+
 def _check_mesh(mesh: trimesh.Trimesh, label: str) -> None:
     """Check vertices, faces and indices; raise the precise MeshError."""
     vertices = np.asarray(mesh.vertices)
@@ -341,6 +345,18 @@ def _check_mesh(mesh: trimesh.Trimesh, label: str) -> None:
             )
         raise MeshError(
             "non_finite", f"{label} has {' and '.join(parts)}; vertices are counted from 0"
+        )
+    # Finite but huge (1e308): squared lengths and areas overflow to inf, so every face
+    # would look degenerate ("zero area"); and glTF stores positions as float32.
+    n_big, first_big = _first_rows((np.abs(vertices) > _MAX_COORDINATE).any(axis=1))
+    if n_big:
+        largest = float(np.abs(vertices).max())
+        raise MeshError(
+            "coordinates_too_large",
+            f"{label} has {n_big} {'vertex' if n_big == 1 else 'vertices'} with coordinates "
+            f"too large to compute with (first at vertex {first_big}; largest magnitude "
+            f"{largest:.3g}, the limit is {_MAX_COORDINATE:.3g}, the float32 range of glTF "
+            "positions); scale the mesh down",
         )
     bad = (faces < 0) | (faces >= len(vertices))
     n_bad, first_bad = _first_rows(bad.any(axis=1))

@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
 import shutil
 from pathlib import Path
+
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+_FORMAT = re.compile(r"[a-z0-9]{1,16}")
+
+
+class BlobIntegrityError(RuntimeError):
+    """A stored upload does not hold the bytes its content address names: a bug or a
+    damaged data directory, never bad input. Raised instead of running a job on it."""
 
 ARTIFACT_MEDIA_TYPES = {
     ".glb": "model/gltf-binary",
@@ -25,17 +35,37 @@ class BlobStore:
 
     # uploads -------------------------------------------------------------------------
     def upload_path(self, sha256: str, fmt: str) -> Path:
+        """An upload's content address. ValueError for anything but a full lower-case
+        SHA-256 hex digest and a plain format name (an empty hash once named one blob
+        that every cut-off upload then shared)."""
+        if not (isinstance(sha256, str) and _SHA256.fullmatch(sha256)):
+            raise ValueError(f"not a SHA-256 hex digest: {sha256!r}")
+        if not (isinstance(fmt, str) and _FORMAT.fullmatch(fmt)):
+            raise ValueError(f"not a format name: {fmt!r}")
         return self.uploads / sha256[:2] / f"{sha256}.{fmt}"
 
     def new_temp(self, suffix: str = "") -> Path:
         return self.tmp / f"{os.getpid()}-{os.urandom(8).hex()}{suffix}"
 
     def adopt_upload(self, temp: Path, sha256: str, fmt: str) -> Path:
-        """Move a fully received upload into its content address (dropping duplicates)."""
+        """Move a fully received upload into its content address.
+
+        ``sha256`` is the digest of ``temp``'s bytes, computed as they were written.
+        When a blob of that address exists already (the same upload, maybe from another
+        caller) it is kept only after its own digest is checked equal; one that does not
+        match raises :class:`BlobIntegrityError` (and the upload is dropped), so no job
+        ever runs on bytes other than the ones it was given.
+        """
         final = self.upload_path(sha256, fmt)
         final.parent.mkdir(parents=True, exist_ok=True)
         if final.exists():
             temp.unlink(missing_ok=True)
+            with open(final, "rb") as fh:
+                stored = hashlib.file_digest(fh, "sha256").hexdigest()
+            if stored != sha256:
+                raise BlobIntegrityError(
+                    f"stored upload {final} has SHA-256 {stored}, not the {sha256} it is "
+                    "named by")
         else:
             os.replace(temp, final)
         return final

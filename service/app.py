@@ -42,7 +42,6 @@ log = logging.getLogger("salience.service")
 Owner = Annotated[str | None, Depends(authenticate)]
 
 _LONG_POLL_S = 0.05
-_LONG_POLL_MAX_S = 0.5
 _JOB_ID = re.compile(r"[0-9a-f]{32}")
 #: Largest ``offset`` of ``GET /v1/jobs`` (SQLite and PostgreSQL take 64-bit offsets;
 #: a bigger number was a 500).
@@ -96,6 +95,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise ApiError(404, "job_not_found", f"no job with id {job_id[:64]!r}")
         return rec
 
+    watch = _StatusWatch(ctx)
     demo.install(app)  # the browser demo at /, its static files and /v1/colormaps
 
     @app.get("/healthz", response_model=Health, tags=["operations"], responses=_responses())
@@ -206,21 +206,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                           "for the job to finish before answering (0: answer now).")] = 0):
         """Status, progress, timings, statistics, error and artifacts of one job."""
         rec = await run_in_threadpool(_job_or_404, job_id, owner)
-        deadline = time.monotonic() + wait
-        # A long poll checks one indexed column, first every 50 ms and then less often
-        # (up to every 0.5 s), in the thread pool: the store's driver is synchronous, and
-        # 200 waiting clients querying on the event loop stalled it (and overran their
-        # deadline); the last check falls on the deadline.
-        interval = _LONG_POLL_S
-        while rec["status"] in ("queued", "running") and time.monotonic() < deadline:
-            await asyncio.sleep(min(interval, max(deadline - time.monotonic(), 0)))
-            interval = min(interval * 1.5, _LONG_POLL_MAX_S)
-            if await run_in_threadpool(ctx.store.status, job_id) not in ("queued", "running"):
-                rec = await run_in_threadpool(_job_or_404, job_id, owner)
-                break
-        else:
-            if wait:
-                rec = await run_in_threadpool(_job_or_404, job_id, owner)
+        if wait and rec["status"] in _ACTIVE:
+            await watch.wait(job_id, wait)
+            rec = await run_in_threadpool(_job_or_404, job_id, owner)
         return job_from_record(rec)
 
     @app.delete("/v1/jobs/{job_id}", response_model=Job, tags=["jobs"],
@@ -273,6 +261,63 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JobSpec.model_json_schema()
 
     return app
+
+
+_ACTIVE = ("queued", "running")
+
+
+class _StatusWatch:
+    """One poller for every long poll (``GET /v1/jobs/{id}?wait=``).
+
+    Each waiting request awaits an event with its own deadline; one task checks the
+    status column of every waited-for job every 50 ms, in the thread pool (the store's
+    driver is synchronous), and wakes the waiters of those that finished. 200 clients
+    each querying the store on the event loop every 50 ms took half a core and stalled
+    the loop until their waits overran by seconds; now the store sees one query per
+    distinct job per tick, and a wait ends on its deadline whatever the store does.
+    """
+
+    def __init__(self, ctx: Context) -> None:
+        self.ctx = ctx
+        self.waiters: dict[str, set[asyncio.Event]] = {}
+        self.task: asyncio.Task | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+
+    async def wait(self, job_id: str, timeout: float) -> None:
+        """Return when the job has left queued/running, or after ``timeout`` seconds."""
+        loop = asyncio.get_running_loop()
+        if loop is not self.loop:  # a new event loop (tests): start afresh
+            self.loop, self.waiters, self.task = loop, {}, None
+        event = asyncio.Event()
+        self.waiters.setdefault(job_id, set()).add(event)
+        if self.task is None or self.task.done():
+            self.task = loop.create_task(self._run())
+        try:
+            await asyncio.wait_for(event.wait(), timeout)
+        except TimeoutError:
+            pass
+        finally:
+            waiting = self.waiters.get(job_id)
+            if waiting is not None:
+                waiting.discard(event)
+                if not waiting:
+                    del self.waiters[job_id]
+
+    async def _run(self) -> None:
+        while self.waiters:
+            await asyncio.sleep(_LONG_POLL_S)
+            ids = list(self.waiters)
+            try:
+                finished = await run_in_threadpool(self._finished, ids)
+            except Exception:  # the store is down: the waits end on their deadlines
+                log.warning("long poll: could not read job statuses", exc_info=True)
+                continue
+            for job_id in finished:
+                for event in self.waiters.get(job_id, ()):
+                    event.set()
+
+    def _finished(self, ids: list[str]) -> list[str]:
+        return [i for i in ids if self.ctx.store.status(i) not in _ACTIVE]
 
 
 def _intake(ctx: Context, got: upload.Received, temp: Path):

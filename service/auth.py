@@ -14,8 +14,12 @@ def owner_for_key(key: str) -> str:
     return hashlib.sha256(key.encode()).hexdigest()[:32]
 
 
-def authenticate(request: Request) -> str | None:
-    """FastAPI dependency: the owner id of the caller, or None on an open server."""
+async def authenticate(request: Request) -> str | None:
+    """FastAPI dependency: the owner id of the caller, or None on an open server.
+
+    ``async`` although it awaits nothing: it is a few microseconds of work, and a plain
+    function dependency would cost every request a trip through the thread pool (which
+    a busy door fills with uploads being checked)."""
     keys: tuple[str, ...] = request.app.state.ctx.settings.api_keys
     if not keys:
         return None

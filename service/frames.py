@@ -35,12 +35,32 @@ class FrameError(formats.MalformedUpload):
         self.api_code = api_code
 
 
+def _line_pieces(data: bytes, size: int = 1 << 16):
+    """``data`` in pieces of about ``size`` bytes that start and end at line starts.
+
+    Each regular-expression call holds the GIL until it returns; on a whole 1 MiB frame
+    that was ~100 ms, during which the door's event loop could not answer anything."""
+    start = 0
+    while start < len(data):
+        end = data.find(b"\n", start + size)
+        end = len(data) if end < 0 else end + 1
+        yield data[start:end]
+        start = end
+
+
 def signature(fmt: str, data: bytes) -> tuple[int | None, int | None, str | None]:
     """(vertices, faces, hash of the face lists) of one frame, as far as cheaply known."""
     if fmt == "obj":
-        faces = _OBJ_F.findall(data)
-        text = b"\n".join(_OBJ_SPACE.sub(b" ", _OBJ_SLASH.sub(b"", f)).strip() for f in faces)
-        return len(_OBJ_V.findall(data)), len(faces), hashlib.sha1(text).hexdigest()
+        digest = hashlib.sha1()
+        n_vertices = n_faces = 0
+        for piece in _line_pieces(data):
+            n_vertices += len(_OBJ_V.findall(piece))
+            for f in _OBJ_F.findall(piece):
+                # the face lines joined by newlines, as one text, fed in pieces
+                digest.update((b"\n" if n_faces else b"") +
+                              _OBJ_SPACE.sub(b" ", _OBJ_SLASH.sub(b"", f)).strip())
+                n_faces += 1
+        return n_vertices, n_faces, digest.hexdigest()
     if fmt == "ply":
         head = data[: 64 * 1024].split(b"end_header", 1)[0]
         counts = {k.decode(): int(v) for k, v in _PLY_ELEMENT.findall(head)}

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from fastapi import Request
 from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.concurrency import run_in_threadpool
 
 from service import formats
 from service.errors import ApiError
@@ -28,6 +29,7 @@ GZIP = "gzip"
 TEXT_FIELDS = ("spec",)
 _MAX_TEXT = 1 << 20
 _SNIFF = 4096
+_PARSE_BATCH = 1 << 18
 #: Most parts one body may have: the frames of the largest animation, and each text field.
 #: Counted while the body streams in, so a body of thousands of tiny parts is refused at
 #: the first one over (HTTP 413 ``too_many_parts``), not after all of it arrived.
@@ -239,6 +241,12 @@ def discard(received: Received) -> None:
         f.path.unlink(missing_ok=True)
 
 
+def _abandon(collector: _Collector) -> None:
+    """Close and delete what a refused body wrote (maybe thousands of files)."""
+    collector.close()
+    discard(collector.result)
+
+
 async def receive(request: Request, temp: Path, max_bytes: int) -> Received:
     """Parse a ``multipart/form-data`` body, writing the file part to ``temp``."""
     ctype, opts = parse_options_header(request.headers.get("content-type", ""))
@@ -256,21 +264,27 @@ async def receive(request: Request, temp: Path, max_bytes: int) -> Received:
         "on_part_begin", "on_part_data", "on_part_end", "on_header_field", "on_header_value",
         "on_header_end", "on_headers_finished", "on_end")}
     parser = MultipartParser(opts[b"boundary"], callbacks)
+    # The event loop only receives; the parsing (pure Python, per part and per header
+    # byte), hashing and file writes run in the thread pool, a batch of chunks at a time:
+    # on the loop, 2,000 tiny parts took seconds during which nothing else was answered.
+    batch = bytearray()
     try:
         async for chunk in request.stream():
-            parser.write(chunk)
+            batch += chunk
+            if len(batch) >= _PARSE_BATCH:
+                await run_in_threadpool(parser.write, bytes(batch))
+                batch.clear()
+        if batch:
+            await run_in_threadpool(parser.write, bytes(batch))
         parser.finalize()
     except ApiError:
-        collector.close()
-        discard(collector.result)
+        await run_in_threadpool(_abandon, collector)
         raise
     except Exception as exc:
-        collector.close()
-        discard(collector.result)
+        await run_in_threadpool(_abandon, collector)
         raise ApiError(400, "bad_request", f"could not parse the multipart body: {exc}") from None
     if not collector.complete:
-        collector.close()
-        discard(collector.result)
+        await run_in_threadpool(_abandon, collector)
         raise ApiError(400, "incomplete_body",
                        "the multipart body ends before its closing boundary: the upload was "
                        "cut off (send the whole body, ending with --BOUNDARY--)")

@@ -550,36 +550,44 @@ def test_healthz_stays_fast_while_hostile_uploads_are_in_flight(idle, tmp_path):
     assert p99 <= 0.100, f"/healthz p99 {p99 * 1000:.0f} ms over {len(latencies)} requests"
 
 
-def test_long_polls_keep_their_deadline_and_the_loop(idle):
-    """200 concurrent 3 s long polls end within 3 s plus what 200 plain GETs take on
-    this machine, and /healthz answers meanwhile."""
-    r = idle.submit(encode(sphere(1), "obj"), "q.obj", {"cache": False})
-    job_id = r.json()["id"]  # no workers: it stays queued
+def test_long_polls_keep_their_deadline_and_share_one_query_per_tick(tmp_path, monkeypatch):
+    """200 concurrent 2 s long polls on a queued job: each ends on its deadline, and the
+    job store sees about one status query per 50 ms tick in all, not one per poll per
+    tick (which, synchronous on the event loop, stalled it: 14 s for an 8 s wait)."""
+    from collections import Counter
 
-    async def burst(wait: float, with_health: bool):
-        async with httpx.AsyncClient(base_url=idle.base, timeout=60,
-                                     limits=httpx.Limits(max_connections=300)) as c:
-            async def poll():
+    app, client = _app_client(tmp_path, monkeypatch)  # no consumer: the job stays queued
+    r = client.post("/v1/jobs", files={"file": ("a.obj", encode(sphere(1), "obj"))},
+                    data={"spec": json.dumps({"cache": False})})
+    job_id = r.json()["id"]
+    store, calls = app.state.ctx.store, Counter()
+
+    def counting(name):
+        inner = getattr(store, name)
+
+        def counted(*a, **k):
+            calls[name] += 1
+            return inner(*a, **k)
+        return counted
+
+    async def main():
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://door") as c:
+            async def poll(wait):
                 t0 = time.perf_counter()
                 resp = await c.get(f"/v1/jobs/{job_id}", params={"wait": wait})
                 assert resp.status_code == 200 and resp.json()["status"] == "queued"
                 return time.perf_counter() - t0
 
-            async def health():
-                out = []
-                if with_health:
-                    await asyncio.sleep(wait / 2)  # while every poll waits
-                    for _ in range(10):
-                        t0 = time.perf_counter()
-                        assert (await c.get("/healthz")).status_code == 200
-                        out.append(time.perf_counter() - t0)
-                        await asyncio.sleep(0.05)
-                return out
+            t0 = time.perf_counter()  # what 200 plain requests take on this machine
+            await asyncio.gather(*(poll(0) for _ in range(200)))
+            burst = time.perf_counter() - t0
+            for name in ("status", "get"):
+                monkeypatch.setattr(store, name, counting(name))
+            return burst, await asyncio.gather(*(poll(2) for _ in range(200)))
 
-            return await asyncio.gather(health(), *(poll() for _ in range(200)))
-
-    _, *plain = asyncio.run(burst(0, False))
-    health, *polls = asyncio.run(burst(3, True))
-    assert min(polls) >= 2.9, min(polls)
-    assert max(polls) <= 3 + max(plain) + 1.0, (max(polls), max(plain))
-    assert float(np.median(health)) <= 0.1, health
+    burst, polls = asyncio.run(main())
+    assert min(polls) >= 1.95, min(polls)
+    assert max(polls) <= 2 + 2 * burst + 0.5, (max(polls), burst)
+    assert calls["status"] <= 2 / 0.05 + 10, calls  # one per tick, not one per poll
+    assert calls["get"] == 2 * 200, calls  # before and after each wait

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
-import json
 import logging
 import re
 import time
@@ -17,7 +16,7 @@ from fastapi import Depends, FastAPI, Query, Request, Response
 from fastapi.responses import FileResponse, PlainTextResponse
 from starlette.concurrency import run_in_threadpool
 
-from service import demo, errors, formats, upload
+from service import demo, errors, formats, offload, upload
 from service.auth import authenticate
 from service.errors import ApiError
 from service.metrics import render_metrics
@@ -48,6 +47,10 @@ _JOB_ID = re.compile(r"[0-9a-f]{32}")
 MAX_OFFSET = 2**31 - 1
 #: Deepest nesting of arrays and objects in a spec (a real one nests four or five).
 MAX_SPEC_DEPTH = 32
+# A spec longer than this is parsed in the helper process (service/offload.py).
+_OFFLOAD_SPEC_CHARS = 64 * 1024
+# Formats whose completeness check parses JSON or inflates an archive.
+_OFFLOADED_CHECKS = ("glb", "gltf", "zip")
 
 _DESCRIPTIONS = {
     400: "The body is not a complete multipart/form-data message (e.g. cut off before "
@@ -340,7 +343,10 @@ def _intake(ctx: Context, got: upload.Received, temp: Path):
         if f.format == "zip" and len(got.files) == 1:  # frames, or a folder with a .gltf
             f, temp = _gltf_in_zip(ctx, f, temp)
         try:
-            formats.check_complete(temp, f.format)
+            if f.format in _OFFLOADED_CHECKS:  # JSON parsing, inflating: off the GIL
+                offload.run(formats.check_complete, str(temp), f.format)
+            else:  # reads headers, counts lines: C calls that are short
+                formats.check_complete(temp, f.format)
         except formats.MalformedUpload as exc:
             raise ApiError(422, getattr(exc, "api_code", "malformed_mesh"), str(exc),
                            field="file") from None
@@ -359,20 +365,16 @@ def _parse_spec(text: str | None) -> ResolvedSpec:
     field (JSON that is not an object, NaN or Infinity, nested over
     :data:`MAX_SPEC_DEPTH`, or a spec error)."""
 
-    def no_constants(name: str):
-        raise ApiError(422, "invalid_spec", f"spec is not valid JSON: {name} is not a JSON "
-                       "number", field="spec")
-
     raw: object = {}
     if text:
         try:
-            raw = json.loads(text, parse_constant=no_constants)
-            deep = formats.too_deep(raw, MAX_SPEC_DEPTH)
-        except json.JSONDecodeError as exc:
+            if len(text) > _OFFLOAD_SPEC_CHARS:  # a long parse would hold the GIL
+                raw, deep = offload.run(offload.load_json, text, MAX_SPEC_DEPTH)
+            else:
+                raw, deep = offload.load_json(text, MAX_SPEC_DEPTH)
+        except ValueError as exc:  # JSONDecodeError, NaN, Infinity
             raise ApiError(422, "invalid_spec", f"spec is not valid JSON: {exc}",
                            field="spec") from None
-        except RecursionError:
-            deep = True
         if deep:
             raise ApiError(422, "invalid_spec", "spec nests arrays and objects more than "
                            f"{MAX_SPEC_DEPTH} levels deep", field="spec")
@@ -464,8 +466,8 @@ def _embed_gltf_parts(ctx: Context, files: list[upload.ReceivedFile]):
                        field="file")  # fmt: skip
     gltf = meshes[0]
     try:
-        data, unused = embed_from_parts(gltf.path.read_bytes(),
-                                        {f.filename: f.path for f in resources})  # fmt: skip
+        data, unused = offload.run(embed_from_parts, gltf.path.read_bytes(),
+                                   {f.filename: f.path for f in resources})  # fmt: skip
     except EmbedError as exc:
         raise ApiError(422, "malformed_mesh", f"glTF {exc}", field="file") from None
     if unused:
@@ -482,7 +484,7 @@ def _gltf_in_zip(ctx: Context, f: upload.ReceivedFile, path):
     from workers.animation.zipsafe import ArchiveError
 
     try:
-        found = embed_from_zip(path)
+        found = offload.run(embed_from_zip, path)
     except EmbedError as exc:
         raise ApiError(422, "malformed_mesh", f"glTF {exc}", field="file") from None
     except ArchiveError as exc:

@@ -34,6 +34,9 @@ class FrameError(formats.MalformedUpload):
         super().__init__(message)
         self.api_code = api_code
 
+    def __reduce__(self):  # pickles whole (checked in the door's helper process)
+        return type(self), (self.api_code, self.message)
+
 
 def _line_pieces(data: bytes, size: int = 1 << 16):
     """``data`` in pieces of about ``size`` bytes that start and end at line starts.

@@ -99,6 +99,13 @@ def _glb_with_json(doc: bytes) -> bytes:
     return struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(doc), 0x4E4F534A) + doc
 
 
+def _numbers_gltf() -> bytes:
+    """A 6 MB glTF whose extras are 300,000 numbers (no mesh: the worker would say so)."""
+    rng = np.random.default_rng(2)
+    return json.dumps({"asset": {"version": "2.0"},
+                       "extras": {"values": rng.random(300_000).tolist()}}).encode()
+
+
 DEEP = b"[" * 100_000 + b"]" * 100_000
 DEEP_GLTF = b'{"asset": {"version": "2.0"}, "extras": ' + DEEP + b"}"
 
@@ -517,6 +524,9 @@ def test_healthz_stays_fast_while_hostile_uploads_are_in_flight(idle, tmp_path):
         "parts": (_many_parts(), {413, "WriteError", "RemoteProtocolError", "ReadError"}),
         "deep-spec": (_body(_part("file", obj, "a.obj"), _part("spec", DEEP)), {422}),
         "deep-glb": (_body(_part("file", _glb_with_json(DEEP_GLTF), "d.glb")), {422}),
+        # valid JSON that takes the parser a second: parsed off the server's GIL
+        "numbers.gltf": (_body(_part("file", _numbers_gltf(), "numbers.gltf"),
+                               _part("spec", b'{"cache": false}')), {202}),
     }
     paths = []
     for name, (body, _) in hostile.items():
@@ -591,3 +601,37 @@ def test_long_polls_keep_their_deadline_and_share_one_query_per_tick(tmp_path, m
     assert max(polls) <= 2 + 2 * burst + 0.5, (max(polls), burst)
     assert calls["status"] <= 2 / 0.05 + 10, calls  # one per tick, not one per poll
     assert calls["get"] == 2 * 200, calls  # before and after each wait
+
+
+def test_door_helper_process_dies_with_the_server(tmp_path):
+    """The process that parses uploads for the door (service/offload.py) is killed with
+    a ``kill -9`` of the server, not left running under init."""
+    import os
+    import signal
+    import subprocess
+
+    server = start_embedded(tmp_path / "data", workers=0)
+    try:
+        r = server.submit(encode(sphere(1), "glb"), "a.glb", {"cache": False})
+        assert r.status_code == 202, r.text
+        pid = server.procs[0].p.pid
+        ps = subprocess.run(["ps", "-o", "pid=,args=", "--ppid", str(pid)],
+                            capture_output=True, text=True).stdout
+        helpers = [int(line.split()[0]) for line in ps.splitlines()
+                   if "multiprocessing" in line]
+        assert helpers, ps
+        os.kill(pid, signal.SIGKILL)
+
+        def alive(p):
+            try:
+                with open(f"/proc/{p}/stat") as fh:
+                    return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+            except OSError:
+                return False
+
+        deadline = time.monotonic() + 10
+        while any(map(alive, helpers)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(map(alive, helpers)), helpers
+    finally:
+        server.close()

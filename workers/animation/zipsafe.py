@@ -30,6 +30,9 @@ class ArchiveError(ValueError):
         self.code = code
         self.message = message
 
+    def __reduce__(self):  # pickles whole (the door checks archives in a helper process)
+        return type(self), (self.code, self.message)
+
 
 def natural_key(name: str) -> list:
     """Sort key ordering ``frame_2`` before ``frame_10`` (digit runs compare as numbers)."""

@@ -16,7 +16,7 @@ from fastapi import Depends, FastAPI, Query, Request, Response
 from fastapi.responses import FileResponse, PlainTextResponse
 from starlette.concurrency import run_in_threadpool
 
-from service import demo, errors, formats, offload, upload
+from service import demo, errors, formats, frames, offload, upload
 from service.auth import authenticate
 from service.errors import ApiError
 from service.metrics import render_metrics
@@ -344,9 +344,9 @@ def _intake(ctx: Context, got: upload.Received, temp: Path):
             f, temp = _gltf_in_zip(ctx, f, temp)
         try:
             if f.format in _OFFLOADED_CHECKS:  # JSON parsing, inflating: off the GIL
-                offload.run(formats.check_complete, str(temp), f.format)
+                offload.run(frames.check_complete, str(temp), f.format)
             else:  # reads headers, counts lines: C calls that are short
-                formats.check_complete(temp, f.format)
+                frames.check_complete(temp, f.format)
         except formats.MalformedUpload as exc:
             raise ApiError(422, getattr(exc, "api_code", "malformed_mesh"), str(exc),
                            field="file") from None
@@ -390,7 +390,7 @@ def _parse_spec(text: str | None) -> ResolvedSpec:
 def _check_lods(spec: ResolvedSpec, triangles: int | None) -> None:
     """Refuse (422 ``lod_too_large``) a level asking for as many faces as the upload has
     triangles, or more, where the door knows that count (else the worker fails the job
-    with the same code, ``workers.pipeline.lod_targets``). The welded surface has at most
+    with the same code, ``workers.pipeline_lods.lod_targets``). The welded surface has at most
     that many faces, so such a level can never be built."""
     if triangles is None:
         return

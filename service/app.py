@@ -390,8 +390,8 @@ def _parse_spec(text: str | None) -> ResolvedSpec:
 def _check_lods(spec: ResolvedSpec, triangles: int | None) -> None:
     """Refuse (422 ``lod_too_large``) a level asking for as many faces as the upload has
     triangles, or more, where the door knows that count (else the worker fails the job
-    with the same code, ``workers.pipeline_lods.lod_targets``). The welded surface has at most
-    that many faces, so such a level can never be built."""
+    with the same code, ``workers.pipeline_lods.lod_targets``). The welded surface has
+    at most that many faces, so such a level can never be built."""
     if triangles is None:
         return
     for i, lod in enumerate(spec.lods):

@@ -175,8 +175,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             rec = _submit(ctx, owner, f, path, spec)
         except BaseException:
-            if created:  # a refused submission leaves no upload behind
-                path.unlink(missing_ok=True)
+            if created:  # a refused submission leaves no upload behind, unless a job
+                # recorded meanwhile (the 503's failed record, or an identical upload that
+                # adopted the same blob) refers to it
+                await run_in_threadpool(ctx.release_upload, str(path))
             raise
         job = job_from_record(rec)
         response.headers["Location"] = job.url

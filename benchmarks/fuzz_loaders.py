@@ -63,7 +63,7 @@ def main() -> None:
             got, found = fuzzing.run_case(client, store, upload, tmp)
         outcomes.update(got)
         for f in found:
-            key = (f.where, f.symptom.split(":")[0] + ": " + f.symptom.split(":", 1)[-1][:90])
+            key = (f.where, f.symptom[:140])
             findings.setdefault(key, []).append(f.case)
 
     t0 = time.perf_counter()

@@ -21,12 +21,15 @@ import signal
 import struct
 import zipfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import trimesh
 from hypothesis import strategies as st
 
 from tests.meshes import encode, sphere
+
+ROOT = Path(__file__).resolve().parents[1]
 
 #: Seconds one case may take before it counts as a hang (tiny inputs take milliseconds;
 #: generous because the CI machine is shared).
@@ -74,7 +77,6 @@ def _zip(members: dict[str, bytes], method=zipfile.ZIP_DEFLATED) -> bytes:
 
 def _animated_glb(mesh: trimesh.Trimesh) -> bytes:
     import tempfile
-    from pathlib import Path
 
     from workers.animation.export import export_animation_glb
 
@@ -459,6 +461,16 @@ def _format_of(name: str) -> str | None:
     return suffix if suffix in ("obj", "ply", "stl", "off", "glb", "gltf", "zip") else None
 
 
+def _where(exc: BaseException) -> str:
+    """The innermost project frame of the traceback (file:line)."""
+    import traceback
+
+    frames = traceback.extract_tb(exc.__traceback__)
+    ours = [f for f in frames if f.filename.startswith(str(ROOT)) and "/tests/" not in f.filename]
+    f = (ours or frames)[-1]
+    return f"{Path(f.filename).relative_to(ROOT) if ours else Path(f.filename).name}:{f.lineno}"
+
+
 def worker_load(path, fmt: str) -> str:
     """What a worker does with an input before any saliency method: load (as a mesh and,
     for glTF and zip, as an animation) and prepare the surface. Returns the outcome."""
@@ -491,14 +503,12 @@ def worker_outcome(path, fmt: str, case: str) -> tuple[str, Finding | None]:
         return "memory", Finding("worker", f"{case} as {fmt}", f"MemoryError: {exc}")
     except Exception as exc:  # noqa: BLE001 - what the harness looks for
         return "crash", Finding("worker", f"{case} as {fmt}",
-                                f"{type(exc).__name__}: {str(exc)[:300]}")
+                                f"{type(exc).__name__} at {_where(exc)}: {str(exc)[:300]}")
 
 
 def run_case(client, store, upload: Upload, tmp) -> tuple[list[str], list[Finding]]:
     """The door, then the worker on what the door stored (if it took the upload) and on
     every raw mesh part (as ``salience run`` would read it). Returns outcomes, findings."""
-    from pathlib import Path
-
     status, body, finding = door_outcome(client, upload)
     outcomes, findings = [f"door {status}"], [finding] if finding else []
     targets = []

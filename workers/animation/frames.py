@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
@@ -125,11 +126,18 @@ def _load_bytes(data: bytes, fmt: str) -> LoadedMesh:
         os.unlink(tmp)
 
 
+#: What the standard library raises for a damaged archive or member: a bad header or CRC
+#: (BadZipFile), a corrupt deflate stream (zlib.error), a cut-off one (EOFError), a
+#: compression method it lacks (NotImplementedError), a bad seek (OSError, ValueError).
+_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError,
+               NotImplementedError, ValueError)
+
+
 def load_frames_zip(path: str | os.PathLike[str], max_frames: int = 600) -> Animation:
     """Frames from a zip of mesh files, ordered by natural sort of their names."""
     try:
         archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError) as exc:
+    except _ZIP_ERRORS as exc:
         raise MeshError("unparseable_mesh", f"could not read the zip archive: {exc}") from exc
     with archive:
         try:
@@ -149,7 +157,7 @@ def load_frames_zip(path: str | os.PathLike[str], max_frames: int = 600) -> Anim
                 data = zipsafe.read_member(archive, info)
             except zipsafe.ArchiveError as exc:
                 raise MeshError(exc.code, exc.message) from None
-            except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            except _ZIP_ERRORS as exc:
                 raise MeshError("unparseable_mesh",
                                 f"could not read frame {k} ({info.filename!r}): {exc}") from exc
             try:

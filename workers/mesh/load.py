@@ -325,6 +325,16 @@ def _check_mesh(mesh: trimesh.Trimesh, label: str) -> None:
         raise MeshError("empty_mesh", f"the {label} file has no vertices")
     if faces.ndim != 2 or len(faces) == 0:
         raise MeshError("no_faces", f"the {label} file has {len(vertices)} vertices but no faces")
+    # A parser can hand back other shapes for malformed input (OBJ "v x y" lines give
+    # (n, 2) vertices, a glTF POSITION accessor of type SCALAR or VEC2 likewise).
+    if vertices.shape[1] != 3 or faces.shape[1] != 3:
+        what = "vertices" if vertices.shape[1] != 3 else "faces"
+        per = {"vertices": "coordinates", "faces": "corners"}[what]
+        raise MeshError(
+            "unparseable_mesh",
+            f"the {label} file's {what} have {(vertices if what == 'vertices' else faces).shape[1]}"
+            f" {per} each, not 3",
+        )
     n_nan, first_nan = _first_rows(np.isnan(vertices).any(axis=1))
     n_inf, first_inf = _first_rows(np.isinf(vertices).any(axis=1))
     if n_nan or n_inf:

@@ -13,7 +13,7 @@ method and simplifier names with their parameter schemas (``GET /v1/methods``,
 ``/v1/simplifiers``) and the colour maps (``GET /v1/colormaps``).
 
 Deterministic (fixed seed, derandomized). ``SALIENCE_FUZZ_EXAMPLES`` sets the examples
-per operation (default 25; e.g. 2000 for a long local run).
+per operation (default 30, and 6 times as many for the deep POST; e.g. 2000 for a long local run).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from schemathesis.config import SchemathesisConfig  # noqa: E402
 from tests import fuzzing  # noqa: E402
 from tests.meshes import encode, sphere  # noqa: E402
 
-EXAMPLES = int(os.environ.get("SALIENCE_FUZZ_EXAMPLES", "25"))
+EXAMPLES = int(os.environ.get("SALIENCE_FUZZ_EXAMPLES", "30"))
 SEED = 20261220
 CHECKS = [checks.not_a_server_error, checks.status_code_conformance,
           checks.content_type_conformance, checks.response_schema_conformance,
@@ -86,6 +86,10 @@ def api(tmp_path_factory):
         execute_job(job_id, app.state.ctx)  # really run it: artifacts to download
         job = client.get(f"/v1/jobs/{job_id}").json()
         assert job["status"] == "succeeded", job
+        # A second, queued job for DELETE to cancel (so the first keeps its artifacts).
+        r = client.post("/v1/jobs", files={"file": ("ball.obj", encode(sphere(1), "obj"))},
+                        data={"spec": json.dumps({**spec, "methods": ["spectral"]})})
+        job["queued_id"] = r.json()["id"]
         yield app, client, job
         client.close()
 
@@ -104,7 +108,8 @@ def api_schema(api):
         params = dict(path_parameters or {})
         options = [st.just(params)]
         if "job_id" in params:
-            real = {**params, "job_id": job["id"]}
+            real_id = job["queued_id"] if context.operation.method == "delete" else job["id"]
+            real = {**params, "job_id": real_id}
             options.append(st.just(real))
             if "name" in params:
                 options.append(st.sampled_from(names).map(lambda n: {**real, "name": n}))
@@ -142,43 +147,46 @@ def test_every_operation_keeps_its_contract(api_schema, method, path):
 # --- POST /v1/jobs, deep ----------------------------------------------------------------
 
 
-def _hoisted(params: dict, prefix: str, defs: dict) -> dict:
-    """A parameter schema with its ``$defs`` moved into ``defs`` (refs renamed)."""
-    text = json.dumps(params).replace('"#/$defs/', f'"#/$defs/{prefix}')
-    params = json.loads(text)
-    for name, sub in params.pop("$defs", {}).items():
-        defs[prefix + name] = sub
-    return params
-
-
-def deep_spec_schema(client) -> dict:
-    """The job spec's JSON Schema with names and parameters the API documents elsewhere."""
+def deep_specs(client) -> st.SearchStrategy[dict]:
+    """Job specs drawn property by property from ``GET /v1/spec-schema``, with the names
+    and parameter schemas the API documents elsewhere where the schema has a bare string
+    or object (methods, colour maps, simplifiers). Built from per-property strategies:
+    hypothesis-jsonschema on the whole combined schema takes ~1 s per example."""
     spec = client.get("/v1/spec-schema").json()
     methods = client.get("/v1/methods").json()["methods"]
     simplifiers = client.get("/v1/simplifiers").json()["simplifiers"]
     colormaps = [c["name"] for c in client.get("/v1/colormaps").json()["colormaps"]]
-    defs = spec.setdefault("$defs", {})
     names = [m["name"] for m in methods]
-    props = spec["properties"]
-    props["methods"] = {"anyOf": [
-        {"type": "array", "items": {"enum": names}, "minItems": 1, "maxItems": 3},
-        {"type": "object", "minProperties": 1, "maxProperties": 2, "additionalProperties": False,
-         "properties": {m["name"]: _hoisted(m["parameters"], f"m_{m['name']}_", defs)
-                        for m in methods}},
-    ]}
-    props["color_by"] = {"anyOf": [{"enum": names}, {"type": "null"}]}
-    props["colormap"] = {"enum": colormaps}
-    props["simplifier"] = {"anyOf": [{"type": "null"}, *[
-        {"type": "object", "additionalProperties": False, "required": ["name"], "properties": {
-            "name": {"const": s["name"]},
-            "saliency": {"anyOf": [{"enum": names}, {"type": "null"}]},
-            "params": _hoisted(s["parameters"], f"s_{s['name']}_", defs)}}
-        for s in simplifiers]]}
-    return spec
+    params = {m["name"]: from_schema(m["parameters"]) for m in methods}
+    simplifier_params = {s["name"]: from_schema(s["parameters"]) for s in simplifiers}
+    a_method = st.sampled_from(names)
+    override = {
+        "methods": st.one_of(
+            st.lists(a_method, min_size=1, max_size=3, unique=True),
+            st.dictionaries(a_method, st.just({}), min_size=1, max_size=2),
+            a_method.flatmap(lambda n: params[n].map(lambda p: {n: p})),
+        ),
+        "color_by": st.one_of(st.none(), a_method),
+        "colormap": st.sampled_from(colormaps),
+        "simplifier": st.one_of(st.none(), st.sampled_from(sorted(simplifier_params)).flatmap(
+            lambda n: st.fixed_dictionaries({"name": st.just(n)}, optional={
+                "saliency": st.one_of(st.none(), a_method),
+                "params": simplifier_params[n]}))),
+    }
+    return by_property(spec, override)
+
+
+def by_property(schema: dict, override: dict | None = None) -> st.SearchStrategy[dict]:
+    """Objects of a JSON Schema with optional properties only, each property drawn from its
+    own schema (or ``override``)."""
+    override, defs = override or {}, schema.get("$defs", {})
+    optional = {name: override.get(name) or from_schema({**prop, "$defs": defs})
+                for name, prop in schema["properties"].items()}
+    return st.fixed_dictionaries({}, optional=optional)
 
 
 @st.composite
-def job_bodies(draw, spec_schema: dict, loose_schema: dict, seeds: dict):
+def job_bodies(draw, deep_specs, loose_specs, seeds: dict):
     """(multipart body, content type, what) for POST /v1/jobs."""
     if draw(st.integers(0, 9)) < 7:
         parts = seeds[draw(st.sampled_from(sorted(seeds)))]  # a valid upload of some kind
@@ -187,7 +195,7 @@ def job_bodies(draw, spec_schema: dict, loose_schema: dict, seeds: dict):
     what = draw(st.sampled_from(["deep", "deep", "deep", "loose", "text", "none", "twice"]))
     fields = [("file", (name, data)) for name, data in parts]
     if what in ("deep", "loose", "twice"):
-        value = draw(from_schema(spec_schema if what != "loose" else loose_schema))
+        value = draw(deep_specs if what != "loose" else loose_specs)
         fields.append(("spec", json.dumps(value)))
         if what == "twice":
             fields.append(("spec", json.dumps(value)))
@@ -203,11 +211,12 @@ def job_bodies(draw, spec_schema: dict, loose_schema: dict, seeds: dict):
 def test_submit_reaches_deep_into_spec_and_meshes(api, api_schema):
     app, client, _ = api
     op = api_schema["/v1/jobs"]["POST"]
-    deep = deep_spec_schema(client)
-    loose = client.get("/v1/spec-schema").json()
+    # Built once: hypothesis-jsonschema canonicalises a schema when it makes the strategy.
+    deep = deep_specs(client)
+    loose = by_property(client.get("/v1/spec-schema").json())
     seen: dict[str, int] = {}
 
-    @settings(max_examples=4 * EXAMPLES, derandomize=True, database=None, deadline=None,
+    @settings(max_examples=6 * EXAMPLES, derandomize=True, database=None, deadline=None,
               suppress_health_check=list(HealthCheck))
     @given(job_bodies(deep, loose, fuzzing.seeds()))
     def submit(drawn):

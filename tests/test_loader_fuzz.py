@@ -28,7 +28,7 @@ from workers.mesh.errors import MeshError
 from workers.mesh.load import load_mesh
 
 SCALE = float(os.environ.get("SALIENCE_FUZZ_SCALE", "1"))
-CASES = max(int(250 * SCALE), 1)
+CASES = max(int(600 * SCALE), 1)
 SEEDS = fuzzing.seeds()
 FUZZ = settings(max_examples=CASES, derandomize=True, database=None, deadline=None,
                 suppress_health_check=list(HealthCheck))

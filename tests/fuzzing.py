@@ -15,6 +15,7 @@ import contextlib
 import gzip
 import io
 import json
+import logging
 import re
 import resource
 import signal
@@ -435,10 +436,28 @@ class Finding:
     symptom: str
 
 
+class _ServerErrors(logging.Handler):
+    """Collects the exceptions the service logs (its 500 body names none, rightly)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.seen: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.exc_info and record.exc_info[1] is not None:
+            exc = record.exc_info[1]
+            self.seen.append(f"{type(exc).__name__} at {_where(exc)}: {str(exc)[:200]}")
+
+
+_SERVER_ERRORS = _ServerErrors()
+logging.getLogger("salience.service").addHandler(_SERVER_ERRORS)
+
+
 def door_outcome(client, upload: Upload) -> tuple[int, dict | None, Finding | None]:
     """POST the upload (with a fixed small spec); a 5xx, an undocumented status or a 4xx
     without the error body is a finding."""
     files = [("file", (n, d)) for n, d in upload.parts]
+    _SERVER_ERRORS.seen.clear()
     with bounded():
         r = client.post("/v1/jobs", files=files, data={"spec": '{"cache": false}'})
     try:
@@ -447,7 +466,8 @@ def door_outcome(client, upload: Upload) -> tuple[int, dict | None, Finding | No
         body = None
     problem = None
     if r.status_code not in DOOR_STATUSES:
-        problem = f"HTTP {r.status_code}: {r.text[:300]}"
+        logged = "; ".join(_SERVER_ERRORS.seen) or "nothing logged"
+        problem = f"HTTP {r.status_code} ({logged}): {r.text[:160]}"
     elif r.status_code != 202 and not (
             isinstance(body, dict) and set(body) == {"error"}
             and {"code", "message"} <= set(body["error"])):

@@ -119,17 +119,35 @@ def test_gltf_position_accessor_of_wrong_type_is_unparseable(tmp_path):
 
 
 def test_frames_zip_with_a_corrupt_deflate_stream_is_unparseable(tmp_path):
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for k in range(2):
-            zf.writestr(f"f_{k}.obj", encode(sphere(1), "obj"))
-    data = bytearray(buf.getvalue())
-    start = 30 + len("f_0.obj")  # the first member's compressed bytes
-    data[start:start + 16] = np.random.default_rng(0).integers(0, 256, 16, np.uint8).tobytes()
     path = tmp_path / "frames.zip"
-    path.write_bytes(bytes(data))
+    path.write_bytes(_corrupt_first_member({f"f_{k}.obj": encode(sphere(1), "obj")
+                                            for k in range(2)}))
     # zlib.error (or a CRC BadZipFile) escaped load_frames_zip before.
     with pytest.raises(MeshError) as err:
         load_animation(path, "zip")
     assert err.value.code == "unparseable_mesh", err.value
     assert "frame 0" in err.value.message
+
+
+def _corrupt_first_member(members: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    data = bytearray(buf.getvalue())
+    start = 30 + len(next(iter(members)))  # the first member's compressed bytes
+    data[start:start + 16] = np.random.default_rng(0).integers(0, 256, 16, np.uint8).tobytes()
+    return bytes(data)
+
+
+@pytest.mark.parametrize("kind", ["zip_frames", "gltf_zip"])
+def test_door_refuses_a_zip_with_a_corrupt_member(door, kind):
+    # Both the frames check and the zipped-glTF embedding inflated members unguarded:
+    # zlib.error, BadZipFile or NotImplementedError became a 500.
+    client, _ = door
+    name, data = SEEDS[kind][0]
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        members = {i.filename: zf.read(i) for i in zf.infolist()}
+    r = client.post("/v1/jobs", files={"file": (name, _corrupt_first_member(members))})
+    assert r.status_code == 422, r.text
+    assert r.json()["error"]["code"] == "malformed_mesh", r.text

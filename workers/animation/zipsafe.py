@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 import zipfile
+import zlib
 from pathlib import PurePosixPath
 
 #: Most frame files an archive or a multi-file upload may hold.
@@ -175,16 +176,25 @@ class InflateBudget:
 def read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo,
                 budget: InflateBudget | None = None) -> bytes:
     """A member's bytes, never more than its declared size (a lying header cannot
-    inflate), nor more than ``budget`` has left (for all reads of one archive)."""
+    inflate), nor more than ``budget`` has left (for all reads of one archive).
+
+    A damaged member is ``zipfile.BadZipFile`` whatever the standard library tripped on
+    (a corrupt deflate stream is ``zlib.error``, a cut-off one ``EOFError``, an unknown
+    compression method ``NotImplementedError``), so callers handle one exception type.
+    """
     out = bytearray()
-    with archive.open(info) as fh:
-        while chunk := fh.read(1 << 20):
-            out += chunk
-            if len(out) > info.file_size:
-                raise ArchiveError(
-                    "unsafe_archive",
-                    f"archive member {info.filename!r} inflates beyond its declared size",
-                )
-            if budget is not None:
-                budget.take(len(chunk), info.filename)
+    try:
+        with archive.open(info) as fh:
+            while chunk := fh.read(1 << 20):
+                out += chunk
+                if len(out) > info.file_size:
+                    raise ArchiveError(
+                        "unsafe_archive",
+                        f"archive member {info.filename!r} inflates beyond its declared size",
+                    )
+                if budget is not None:
+                    budget.take(len(chunk), info.filename)
+    except (zlib.error, EOFError, NotImplementedError) as exc:
+        raise zipfile.BadZipFile(
+            f"archive member {info.filename!r} is damaged: {exc}") from exc
     return bytes(out)

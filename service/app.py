@@ -10,6 +10,7 @@ import logging
 import re
 import time
 import uuid
+import zipfile
 from pathlib import Path
 from typing import Annotated
 
@@ -487,6 +488,9 @@ def _gltf_in_zip(ctx: Context, f: upload.ReceivedFile, path):
         raise ApiError(422, "malformed_mesh", f"glTF {exc}", field="file") from None
     except ArchiveError as exc:
         raise ApiError(422, exc.code, exc.message, field="file") from None
+    except (zipfile.BadZipFile, OSError) as exc:  # a member that cannot be inflated
+        raise ApiError(422, "malformed_mesh", f"the zip archive is damaged: {exc}",
+                       field="file") from None
     return (f, path) if found is None else _stored_gltf(ctx, *found)
 
 

@@ -78,7 +78,8 @@ def api(tmp_path_factory):
         settings_ = load_settings(data).with_(max_upload_bytes=4 << 20)
         app = create_app(settings_)
         client = TestClient(app, raise_server_exceptions=False)
-        spec = {"methods": ["lee2005"], "lods": [0.5], "cache": False}
+        # No LODs or thumbnail: they add ~15 s on a loaded machine and no new route.
+        spec = {"methods": ["lee2005"], "thumbnail": None, "cache": False}
         r = client.post("/v1/jobs", files={"file": ("ball.obj", encode(sphere(1), "obj"))},
                         data={"spec": json.dumps(spec)})
         assert r.status_code == 202, r.text

@@ -12,8 +12,8 @@ spec's JSON Schema (``GET /v1/spec-schema``) made precise with what the API list
 method and simplifier names with their parameter schemas (``GET /v1/methods``,
 ``/v1/simplifiers``) and the colour maps (``GET /v1/colormaps``).
 
-Deterministic (fixed seed, derandomized). ``SALIENCE_FUZZ_EXAMPLES`` sets the examples
-per operation (default 30, and 6 times as many for the deep POST; e.g. 2000 for a long local run).
+Deterministic (fixed seed, derandomized): 30 examples per operation and 180 for the deep
+POST; ``SALIENCE_FUZZ_SCALE=20`` runs 20 times as many (a long local run).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from schemathesis.config import SchemathesisConfig  # noqa: E402
 from tests import fuzzing  # noqa: E402
 from tests.meshes import encode, sphere  # noqa: E402
 
-EXAMPLES = int(os.environ.get("SALIENCE_FUZZ_EXAMPLES", "30"))
+EXAMPLES = max(int(30 * float(os.environ.get("SALIENCE_FUZZ_SCALE", "1"))), 1)
 SEED = 20261220
 CHECKS = [checks.not_a_server_error, checks.status_code_conformance,
           checks.content_type_conformance, checks.response_schema_conformance,

@@ -145,6 +145,37 @@ def test_every_operation_keeps_its_contract(api_schema, method, path):
     print(method, path, dict(sorted(seen.items())))
 
 
+def _boundaries(schema: dict) -> list:
+    """Values at and past a numeric parameter's bounds, and huge ones where it has none
+    (random generation rarely draws 2**63, which overflowed SQLite's INTEGER)."""
+    lo, hi = schema.get("minimum"), schema.get("maximum")
+    values = [v for v in (lo, hi) if v is not None]
+    values += [lo - 1] if lo is not None else [-(2**63) - 1, -(10**40)]
+    values += [hi + 1] if hi is not None else [2**31, 2**63 - 1, 2**63, 2**64, 10**40]
+    if schema.get("type") == "number":
+        values += [1e308, 5e-324, -0.0]
+    return values
+
+
+def _numeric_cases() -> list[tuple[str, str, str, object]]:
+    doc = json.loads((fuzzing.ROOT / "openapi" / "openapi.json").read_text())
+    return [(method.upper(), path, p["name"], value)
+            for path, ops in doc["paths"].items() for method, op in ops.items()
+            for p in op.get("parameters", []) if p["in"] == "query"
+            and p.get("schema", {}).get("type") in ("integer", "number")
+            for value in _boundaries(p["schema"])]
+
+
+@pytest.mark.parametrize(("method", "path", "name", "value"), _numeric_cases())
+def test_numeric_parameters_at_their_bounds_keep_the_contract(api, api_schema, method, path,
+                                                               name, value):
+    _, _, job = api
+    op = api_schema[path][method]
+    params = {"job_id": job["id"]} if "{job_id}" in path else {}
+    case = op.Case(path_parameters=params, query={name: value})
+    case.call_and_validate(checks=CHECKS)
+
+
 # --- POST /v1/jobs, deep ----------------------------------------------------------------
 
 

@@ -25,6 +25,26 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "fuzz_loaders.md"
 
 
+#: What this harness found on the code of bfd53a5 (runs with seeds 1, 7 and 11, 300-2500
+#: cases each), and what became of it; kept here because the findings of a campaign on
+#: fixed code are, rightly, none.
+EARLIER_FINDINGS = [
+    ("worker", "OBJ `v x y` lines, a glTF POSITION accessor of type SCALAR/VEC2: (n, 2) or "
+     "(n, 1) vertices passed load_mesh; IndexError in prepare_surface "
+     "(workers/geometry/measures.py), ValueError (broadcast) in the frames loader",
+     "fixed: load_mesh refuses vertices/faces not of shape (n, 3) as unparseable_mesh"),
+    ("worker", "frames zip with a corrupt deflate stream: zlib.error escaped load_frames_zip",
+     "fixed: zipsafe.read_member turns zlib.error/EOFError/NotImplementedError into "
+     "BadZipFile; load_frames_zip maps every zipfile/zlib error to unparseable_mesh"),
+    ("door", "glTF/GLB JSON nested 2,000-100,000 deep: RecursionError, 500",
+     "fixed on branch intake (JSON depth limits, 422)"),
+    ("door", "damaged member of a frames zip or of a zipped glTF folder: BadZipFile (bad CRC, "
+     "bad magic), zlib.error, NotImplementedError or OSError (EINVAL), 500",
+     "partly fixed on intake (OSError); the rest by zipsafe.read_member above and a 422 "
+     "malformed_mesh for the zipped-glTF path in service/app.py"),
+]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=3000)
@@ -88,6 +108,8 @@ def main() -> None:
                      "MeshError in the worker, within the time limit.")
     for (where, symptom), cases in sorted(findings.items()):
         lines += [f"- **{where}**: {symptom} — {len(cases)} cases, e.g. `{cases[0][:200]}`"]
+    lines += ["", "## Earlier findings (code of bfd53a5) and their fixes", "",
+              *[f"- **{w}**: {what} — {fix}" for w, what, fix in EARLIER_FINDINGS]]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

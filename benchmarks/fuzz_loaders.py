@@ -40,8 +40,9 @@ EARLIER_FINDINGS = [
      "fixed on branch intake (JSON depth limits, 422)"),
     ("door", "damaged member of a frames zip or of a zipped glTF folder: BadZipFile (bad CRC, "
      "bad magic), zlib.error, NotImplementedError or OSError (EINVAL), 500",
-     "partly fixed on intake (OSError); the rest by zipsafe.read_member above and a 422 "
-     "malformed_mesh for the zipped-glTF path in service/app.py"),
+     "fixed: zipsafe.read_member above (the door's frame check already caught BadZipFile "
+     "and OSError), and the zipped-glTF path in service/app.py answers 422 malformed_mesh "
+     "for BadZipFile/OSError"),
 ]
 
 

@@ -202,6 +202,7 @@ def _gltf_json_mutation(draw, gltf: dict) -> tuple[dict | str, str]:
     choice = draw(st.sampled_from([
         "deep", "count", "offset", "index", "component", "drop", "type", "cycle", "uri",
         "mode", "version", "accessor_type", "sparse", "huge_buffer", "nodes_matrix",
+        *(["animation"] * 4 if gltf.get("animations") else []),
     ]))
     g = json.loads(json.dumps(gltf))
     acc = g.get("accessors") or [{}]
@@ -251,6 +252,35 @@ def _gltf_json_mutation(draw, gltf: dict) -> tuple[dict | str, str]:
                        "values": {"bufferView": 0}}
     elif choice == "huge_buffer":
         g["buffers"][0]["byteLength"] = draw(st.sampled_from([2**40, -1, 0]))
+    elif choice == "animation":
+        # Samplers, channels and morph targets: what gltf_anim.sample_animation reads.
+        anim = g["animations"][0]
+        sampler, channel = anim["samplers"][0], anim["channels"][0]
+        prim = g["meshes"][0]["primitives"][0]
+        what = draw(st.sampled_from(["input", "output", "interpolation", "sampler", "node",
+                                     "path", "targets", "weights", "times", "empty"]))
+        if what in ("input", "output"):
+            sampler[what] = draw(st.sampled_from([-1, 0, 4, 99, "7", None]))
+        elif what == "interpolation":
+            sampler[what] = draw(st.sampled_from(["STEP", "CUBICSPLINE", "BOGUS", 3]))
+        elif what == "sampler":
+            channel["sampler"] = draw(st.sampled_from([-1, 1, 99, None]))
+        elif what == "node":
+            channel["target"]["node"] = draw(st.sampled_from([-1, 5, 99, "0"]))
+        elif what == "path":
+            channel["target"]["path"] = draw(st.sampled_from(
+                ["translation", "rotation", "scale", "bogus", None]))
+        elif what == "targets":
+            prim["targets"] = draw(st.sampled_from(
+                [[], [{}], [{"POSITION": 99}], [{"POSITION": 4}], "x", [{"POSITION": 0}] * 9]))
+        elif what == "weights":
+            g["meshes"][0]["weights"] = draw(st.sampled_from([[], [1.0] * 9, ["a"], None]))
+        elif what == "times":
+            a_in = g["accessors"][sampler["input"]]
+            a_in["count"] = draw(st.sampled_from([0, 1, 2, 10**6]))
+        else:
+            g["animations"] = draw(st.sampled_from([[], [{}], [{"samplers": [], "channels": []}]]))
+        choice = f"animation {what}"
     elif choice == "nodes_matrix":
         g.setdefault("nodes", [{"mesh": 0}])[0]["matrix"] = draw(st.sampled_from(
             [[0] * 16, [float("nan")] * 16, [1e308] * 16, [1, 2, 3]]))

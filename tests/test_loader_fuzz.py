@@ -151,3 +151,44 @@ def test_door_refuses_a_zip_with_a_corrupt_member(door, kind):
     r = client.post("/v1/jobs", files={"file": (name, _corrupt_first_member(members))})
     assert r.status_code == 422, r.text
     assert r.json()["error"]["code"] == "malformed_mesh", r.text
+
+
+def _animated_glb_with(tmp_path, change) -> object:
+    from workers.mesh.gltf_container import read_glb
+
+    gltf, binary = read_glb(SEEDS["glb_animated"][0][1])
+    change(gltf)
+    path = tmp_path / "anim.glb"
+    path.write_bytes(fuzzing._glb_pack(gltf, binary))
+    return path
+
+
+def test_animation_with_no_keyframe_times_is_unparseable(tmp_path):
+    # An input accessor of count 0: frames.py indexed the first of no frames (IndexError).
+    def empty_times(gltf):
+        gltf["accessors"][gltf["animations"][0]["samplers"][0]["input"]]["count"] = 0
+
+    path = _animated_glb_with(tmp_path, empty_times)
+    with pytest.raises(MeshError) as err:
+        load_animation(path, "glb", keyframes=True)
+    assert err.value.code == "unparseable_mesh" and "keyframe times" in err.value.message
+
+
+def test_animation_declaring_years_of_keyframes_is_capped_before_allocating(tmp_path):
+    # Keyframe times 0 .. 3e9 s at 30 fps: 9e10 frame times (720 GB) were made before the
+    # max_frames cut; now the count is capped first.
+    from workers.mesh.gltf_container import read_glb
+
+    gltf, binary = read_glb(SEEDS["glb_animated"][0][1])
+    view = gltf["bufferViews"][gltf["accessors"][gltf["animations"][0]["samplers"][0]["input"]]
+                               ["bufferView"]]
+    start = view.get("byteOffset", 0)
+    times = np.frombuffer(binary[start:start + view["byteLength"]], "<f4").copy()
+    times[-1] = 3e9
+    binary = binary[:start] + times.tobytes() + binary[start + view["byteLength"]:]
+    path = tmp_path / "long.glb"
+    path.write_bytes(fuzzing._glb_pack(gltf, binary))
+    with fuzzing.memory_cap(1 << 30):
+        anim = load_animation(path, "glb", max_frames=50)
+    assert len(anim.frames) == 50
+    assert any("only the first 50" in n for n in anim.notes), anim.notes

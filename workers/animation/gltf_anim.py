@@ -168,13 +168,20 @@ def sample_animation(
     if any(s[2] == "CUBICSPLINE" for s in samplers):
         notes.append("CUBICSPLINE channels were interpolated linearly between their key values")
     all_times = np.unique(np.concatenate([s[0] for s in samplers])) if samplers else np.zeros(1)
+    if len(all_times) == 0 or not np.all(np.isfinite(all_times)):
+        raise MeshError("unparseable_mesh",
+                        "the glTF animation's keyframe times are empty or not finite")
     if keyframes:
         times = all_times
+        count = len(times)
     else:
+        # Count the frames before making them: a tiny file may declare hours of keyframes
+        # (3e7 s at 30 fps would be a 7 GB array of times).
         t0, t1 = float(all_times[0]), float(all_times[-1])
-        times = t0 + np.arange(int(np.floor((t1 - t0) * fps + 1e-9)) + 1) / fps
-    if len(times) > max_frames:
-        notes.append(f"the animation has {len(times)} frames at the chosen sampling; only the "
+        count = int(min(np.floor((t1 - t0) * fps + 1e-9), 2**62)) + 1
+        times = t0 + np.arange(min(count, max_frames)) / fps
+    if count > max_frames:
+        notes.append(f"the animation has {count} frames at the chosen sampling; only the "
                      f"first {max_frames} (max_frames) were used")
         times = times[:max_frames]
 

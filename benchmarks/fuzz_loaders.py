@@ -25,8 +25,8 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "fuzz_loaders.md"
 
 
-#: What this harness found on the code of bfd53a5 (runs with seeds 1, 7 and 11, 300-2500
-#: cases each), and what became of it; kept here because the findings of a campaign on
+#: What this harness found on the code of bfd53a5 (runs with seeds 1, 5, 7 and 11,
+#: 300-2500 cases each), and what became of it; kept here because the findings of a campaign on
 #: fixed code are, rightly, none.
 EARLIER_FINDINGS = [
     ("worker", "OBJ `v x y` lines, a glTF POSITION accessor of type SCALAR/VEC2: (n, 2) or "
@@ -36,6 +36,12 @@ EARLIER_FINDINGS = [
     ("worker", "frames zip with a corrupt deflate stream: zlib.error escaped load_frames_zip",
      "fixed: zipsafe.read_member turns zlib.error/EOFError/NotImplementedError into "
      "BadZipFile; load_frames_zip maps every zipfile/zlib error to unparseable_mesh"),
+    ("worker", "animated GLB whose sampler input accessor has count 0: IndexError in "
+     "load_animation (workers/animation/frames.py)",
+     "fixed: empty or non-finite keyframe times are unparseable_mesh (gltf_anim)"),
+    ("worker", "(seen reading that code, then tested) keyframe times 0..3e9 s at 30 fps: "
+     "sample_animation made all 9e10 frame times (671 GiB) before cutting to max_frames",
+     "fixed: the frame count is capped before the times are made"),
     ("door", "glTF/GLB JSON nested 2,000-100,000 deep: RecursionError, 500",
      "fixed on branch intake (JSON depth limits, 422)"),
     ("door", "damaged member of a frames zip or of a zipped glTF folder: BadZipFile (bad CRC, "

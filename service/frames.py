@@ -34,6 +34,9 @@ class FrameError(formats.MalformedUpload):
         super().__init__(message)
         self.api_code = api_code
 
+    def __reduce__(self):  # pickles whole (checked in the door's helper process)
+        return type(self), (self.api_code, self.message)
+
 
 def _line_pieces(data: bytes, size: int = 1 << 16):
     """``data`` in pieces of about ``size`` bytes that start and end at line starts.
@@ -84,6 +87,14 @@ def signature(fmt: str, data: bytes) -> tuple[int | None, int | None, str | None
             return None, struct.unpack_from("<I", data, 80)[0], None
         return None, data.count(b"endfacet"), None
     return None, None, None
+
+
+def check_complete(path: str | os.PathLike[str], fmt: str) -> None:
+    """:func:`service.formats.check_complete`, and :func:`check_archive` for a zip."""
+    if fmt == "zip":
+        check_archive(path)
+    else:
+        formats.check_complete(path, fmt)
 
 
 def check_archive(path: str | os.PathLike[str]) -> int:

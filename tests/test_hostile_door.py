@@ -99,6 +99,13 @@ def _glb_with_json(doc: bytes) -> bytes:
     return struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(doc), 0x4E4F534A) + doc
 
 
+def _numbers_gltf() -> bytes:
+    """A 6 MB glTF whose extras are 300,000 numbers (no mesh: the worker would say so)."""
+    rng = np.random.default_rng(2)
+    return json.dumps({"asset": {"version": "2.0"},
+                       "extras": {"values": rng.random(300_000).tolist()}}).encode()
+
+
 DEEP = b"[" * 100_000 + b"]" * 100_000
 DEEP_GLTF = b'{"asset": {"version": "2.0"}, "extras": ' + DEEP + b"}"
 
@@ -517,6 +524,9 @@ def test_healthz_stays_fast_while_hostile_uploads_are_in_flight(idle, tmp_path):
         "parts": (_many_parts(), {413, "WriteError", "RemoteProtocolError", "ReadError"}),
         "deep-spec": (_body(_part("file", obj, "a.obj"), _part("spec", DEEP)), {422}),
         "deep-glb": (_body(_part("file", _glb_with_json(DEEP_GLTF), "d.glb")), {422}),
+        # valid JSON that takes the parser a second: parsed off the server's GIL
+        "numbers.gltf": (_body(_part("file", _numbers_gltf(), "numbers.gltf"),
+                               _part("spec", b'{"cache": false}')), {202}),
     }
     paths = []
     for name, (body, _) in hostile.items():
@@ -550,36 +560,78 @@ def test_healthz_stays_fast_while_hostile_uploads_are_in_flight(idle, tmp_path):
     assert p99 <= 0.100, f"/healthz p99 {p99 * 1000:.0f} ms over {len(latencies)} requests"
 
 
-def test_long_polls_keep_their_deadline_and_the_loop(idle):
-    """200 concurrent 3 s long polls end within 3 s plus what 200 plain GETs take on
-    this machine, and /healthz answers meanwhile."""
-    r = idle.submit(encode(sphere(1), "obj"), "q.obj", {"cache": False})
-    job_id = r.json()["id"]  # no workers: it stays queued
+def test_long_polls_keep_their_deadline_and_share_one_query_per_tick(tmp_path, monkeypatch):
+    """200 concurrent 2 s long polls on a queued job: each ends on its deadline, and the
+    job store sees about one status query per 50 ms tick in all, not one per poll per
+    tick (which, synchronous on the event loop, stalled it: 14 s for an 8 s wait)."""
+    from collections import Counter
 
-    async def burst(wait: float, with_health: bool):
-        async with httpx.AsyncClient(base_url=idle.base, timeout=60,
-                                     limits=httpx.Limits(max_connections=300)) as c:
-            async def poll():
+    app, client = _app_client(tmp_path, monkeypatch)  # no consumer: the job stays queued
+    r = client.post("/v1/jobs", files={"file": ("a.obj", encode(sphere(1), "obj"))},
+                    data={"spec": json.dumps({"cache": False})})
+    job_id = r.json()["id"]
+    store, calls = app.state.ctx.store, Counter()
+
+    def counting(name):
+        inner = getattr(store, name)
+
+        def counted(*a, **k):
+            calls[name] += 1
+            return inner(*a, **k)
+        return counted
+
+    async def main():
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://door") as c:
+            async def poll(wait):
                 t0 = time.perf_counter()
                 resp = await c.get(f"/v1/jobs/{job_id}", params={"wait": wait})
                 assert resp.status_code == 200 and resp.json()["status"] == "queued"
                 return time.perf_counter() - t0
 
-            async def health():
-                out = []
-                if with_health:
-                    await asyncio.sleep(wait / 2)  # while every poll waits
-                    for _ in range(10):
-                        t0 = time.perf_counter()
-                        assert (await c.get("/healthz")).status_code == 200
-                        out.append(time.perf_counter() - t0)
-                        await asyncio.sleep(0.05)
-                return out
+            t0 = time.perf_counter()  # what 200 plain requests take on this machine
+            await asyncio.gather(*(poll(0) for _ in range(200)))
+            burst = time.perf_counter() - t0
+            for name in ("status", "get"):
+                monkeypatch.setattr(store, name, counting(name))
+            return burst, await asyncio.gather(*(poll(2) for _ in range(200)))
 
-            return await asyncio.gather(health(), *(poll() for _ in range(200)))
+    burst, polls = asyncio.run(main())
+    assert min(polls) >= 1.95, min(polls)
+    assert max(polls) <= 2 + 2 * burst + 0.5, (max(polls), burst)
+    assert calls["status"] <= 2 / 0.05 + 10, calls  # one per tick, not one per poll
+    assert calls["get"] == 2 * 200, calls  # before and after each wait
 
-    _, *plain = asyncio.run(burst(0, False))
-    health, *polls = asyncio.run(burst(3, True))
-    assert min(polls) >= 2.9, min(polls)
-    assert max(polls) <= 3 + max(plain) + 1.0, (max(polls), max(plain))
-    assert float(np.median(health)) <= 0.1, health
+
+def test_door_helper_process_dies_with_the_server(tmp_path):
+    """The process that parses uploads for the door (service/offload.py) is killed with
+    a ``kill -9`` of the server, not left running under init."""
+    import os
+    import signal
+    import subprocess
+
+    server = start_embedded(tmp_path / "data", workers=0)
+    try:
+        r = server.submit(encode(sphere(1), "glb"), "a.glb", {"cache": False})
+        assert r.status_code == 202, r.text
+        pid = server.procs[0].p.pid
+        ps = subprocess.run(["ps", "-o", "pid=,args=", "--ppid", str(pid)],
+                            capture_output=True, text=True).stdout
+        helpers = [int(line.split()[0]) for line in ps.splitlines()
+                   if "multiprocessing" in line]
+        assert helpers, ps
+        os.kill(pid, signal.SIGKILL)
+
+        def alive(p):
+            try:
+                with open(f"/proc/{p}/stat") as fh:
+                    return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+            except OSError:
+                return False
+
+        deadline = time.monotonic() + 10
+        while any(map(alive, helpers)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(map(alive, helpers)), helpers
+    finally:
+        server.close()

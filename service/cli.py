@@ -11,6 +11,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import zipfile
 from pathlib import Path
 
 from service.gltf_embed import EmbedError, embed_from_folder, embed_from_zip
@@ -187,7 +188,7 @@ def cmd_run(args) -> int:
         print(f"salience run: invalid spec: {exc}", file=sys.stderr)
         return 2
     except (formats.UnsupportedFormat, formats.MalformedUpload, EmbedError, GunzipError,
-            ArchiveError) as exc:
+            ArchiveError, zipfile.BadZipFile) as exc:  # BadZipFile: a damaged member
         tmp.cleanup()
         print(f"salience run: {exc}", file=sys.stderr)
         return 2

@@ -192,3 +192,17 @@ def test_animation_declaring_years_of_keyframes_is_capped_before_allocating(tmp_
         anim = load_animation(path, "glb", max_frames=50)
     assert len(anim.frames) == 50
     assert any("only the first 50" in n for n in anim.notes), anim.notes
+
+
+def test_cli_run_refuses_a_damaged_zipped_gltf(tmp_path, capsys):
+    # salience run embeds a zipped glTF folder as the door does; a member that cannot be
+    # inflated was a traceback.
+    from service.cli import main
+
+    name, data = SEEDS["gltf_zip"][0]
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        members = {i.filename: zf.read(i) for i in zf.infolist()}
+    path = tmp_path / name
+    path.write_bytes(_corrupt_first_member(members))
+    assert main(["run", str(path), "-o", str(tmp_path / "out")]) == 2
+    assert "is damaged" in capsys.readouterr().err

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import gzip
+import hashlib
 import json
 import sys
 import time
@@ -45,7 +46,6 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 from scipy.stats import rankdata
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,28 +53,31 @@ sys.path.insert(0, str(ROOT))
 
 from workers.geometry import mean_curvature, minmax_normalise  # noqa: E402
 from workers.mesh.repair import prepare_surface  # noqa: E402
-from workers.metrics.saliency_agreement import saliency_error, similarity  # noqa: E402
+from workers.metrics.saliency_agreement import normalise_map  # noqa: E402
 from workers.progress import null_progress  # noqa: E402
 from workers.saliency import methods  # noqa: E402
+from workers.saliency.learned_training import (  # noqa: E402
+    fixations_on_vertices,
+    load_fixations,
+    load_mesh,
+)
 
-DATA = ROOT.parent / "shared" / "data" / "fandos-eyetracking"
+
+def _shared_data() -> Path:
+    """``shared/data`` beside the checkout or beside one of its parents (a worktree)."""
+    for up in ROOT.parents:
+        if (up / "shared" / "data").is_dir():
+            return up / "shared" / "data"
+    return ROOT.parent / "shared" / "data"
+
+
+DATA = _shared_data() / "fandos-eyetracking"
 
 
 def load_welded(path: Path) -> trimesh.Trimesh:
     with gzip.open(path) as fh:
         raw = trimesh.load(fh, file_type="obj", process=False, force="mesh")
     return prepare_surface(trimesh.Trimesh(raw.vertices, raw.faces, process=False)).mesh
-
-
-def fixations_on_vertices(mesh: trimesh.Trimesh, path: Path):
-    rows = np.loadtxt(path)
-    dist, nearest = cKDTree(mesh.vertices).query(rows[:, :3])
-    verts, inverse = np.unique(nearest, return_inverse=True)
-    counts = np.bincount(inverse)
-    time_mean = np.bincount(inverse, weights=rows[:, 6]) / counts
-    positive = np.zeros(len(verts), dtype=bool)
-    np.logical_or.at(positive, inverse, rows[:, 7] > 0.5)
-    return verts, time_mean, positive, float(dist.max()), len(rows)
 
 
 def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
@@ -134,11 +137,86 @@ def svm_same_params_equal(params: dict):
     return lambda mesh: analyse(mesh, p).saliency
 
 
+def literature_scores(s: np.ndarray, fix_time: np.ndarray, positive: np.ndarray):
+    """NSS, CC, SIM, KLD as the learned-saliency literature defines them (Bylinskii et
+    al., "What do different evaluation metrics tell us about saliency models?", PAMI
+    2019), on the vertices with a ground-truth row: both maps normalised to sum 1
+    (negative values shifted to 0 first); NSS on the z-scored map at ``binTerm``
+    vertices; KLD = Σ Q log(ε + Q / (P + ε)) with Q the fixation map, ε = 2.2e-16."""
+    eps = 2.2e-16
+    p = normalise_map(s, "sum")
+    q = normalise_map(fix_time, "sum")
+    sd = float(np.std(s))
+    nss = float(np.mean((s[positive] - s.mean()) / sd)) if sd > 0 else float("nan")
+    cc = float(np.corrcoef(p, q)[0, 1]) if np.ptp(p) > 0 else float("nan")
+    sim = float(np.minimum(p, q).sum())
+    kld = float(np.sum(q * np.log(eps + q / (p + eps))))
+    return nss, cc, sim, kld
+
+
+class Cache:
+    """Maps of slow methods on disk (``--cache DIR``), keyed by method, params, mesh."""
+
+    def __init__(self, root: str | None):
+        self.root = Path(root) if root else None
+
+    def get(self, key: str, make):
+        if self.root is None:
+            return make()
+        path = self.root / (hashlib.sha256(key.encode()).hexdigest()[:20] + ".npy")
+        if path.is_file():
+            return np.load(path), True
+        value = make()
+        self.root.mkdir(parents=True, exist_ok=True)
+        np.save(path, np.asarray(value[0] if isinstance(value, tuple) else value))
+        return value
+
+
+def learned_leave_one_out(held_out: list[str], meshes: list[str]):
+    """Scorer: ``learned`` with a model fitted on every fixation mesh except
+    ``held_out[0]``. Each mesh's features depend on that mesh alone (no normalisation
+    across meshes), so they are computed once; the held-out mesh's rows never enter
+    the fit. Returns (scorer, per-mesh model cache)."""
+    from workers.saliency.learned import Params, compute
+    from workers.saliency.learned_training import find_samples, fit, prepare
+
+    prepared = []
+    for sample in find_samples(DATA):
+        t = time.perf_counter()
+        prepared.append(prepare(sample))
+        print(f"learned-loo: features {sample.name} ({time.perf_counter() - t:.1f} s)",
+              file=sys.stderr, flush=True)
+    models: dict[str, object] = {}
+
+    def model_for(name: str):
+        if name not in models:
+            models[name] = fit(prepared, exclude=[name])
+            assert all(m["name"] != name for m in models[name].training["meshes"])
+        return models[name]
+
+    def score(mesh: trimesh.Trimesh, params=None) -> np.ndarray:
+        return compute(mesh, params or Params(), model=model_for(held_out[0]))
+
+    return score, model_for
+
+
+def rotate_x90(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The mesh rotated +90° about x (its up +Y becomes +Z: lying on its back)."""
+    r = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    return trimesh.Trimesh(mesh.vertices @ r.T, mesh.faces, process=False)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("methods", nargs="*", help="method names (default: all registered)")
     ap.add_argument("--meshes", nargs="*", help="subset of mesh names")
+    ap.add_argument("--slow-meshes", nargs="*",
+                    help="score local_global, global_rarity, spectral and visual_attention only "
+                    "on these meshes (default: all)")
     ap.add_argument("--no-peers", action="store_true", help="skip the |H| and random peers")
+    ap.add_argument("--no-learned-loo", action="store_true",
+                    help="skip learned scored leave-one-mesh-out (and the rotated rows)")
+    ap.add_argument("--cache", help="folder caching every method's maps (not the LOO ones)")
     ap.add_argument("--svm-loo", action="store_true",
                     help="add visual_attention with an SVM trained leave-one-out on the other "
                     "fixation meshes (never on the held-out one)")
@@ -147,6 +225,7 @@ def main() -> None:
     ap.add_argument("--params", default="{}",
                     help='JSON params per method instead of its defaults, e.g. '
                     '\'{"local_global": {"algorithm": "exact"}}\'')
+    ap.add_argument("--write", help="results file (markdown) to write")
     a = ap.parse_args()
     overrides = json.loads(a.params)
 
@@ -156,76 +235,93 @@ def main() -> None:
     if unknown:
         sys.exit(f"unknown method(s) {unknown}; registered: {sorted(table)}")
     chosen = {n: table[n].params(**overrides.get(n, {})) for n in names}
+    # The shipped model has seen every mesh here: its scores are not evidence, so the
+    # registered ``learned`` runs only leave-one-out (below), unless named explicitly.
+    if not a.methods and "learned" in chosen:
+        del chosen["learned"]
     scorers: dict[str, object] = {
         n: (lambda mesh, m=table[n], p=chosen[n]: m.compute(mesh, p, null_progress))
-        for n in names
+        for n in chosen
     }
+    slow = {"local_global", "global_rarity", "spectral", "visual_attention"}
+    held_out = [""]  # the mesh being scored, for the leave-one-out models
+    all_meshes = sorted(p.name.removesuffix(".obj.gz") for p in (DATA / "meshes").glob("*.obj.gz"))
+    if not a.no_learned_loo:
+        loo, _ = learned_leave_one_out(held_out, all_meshes)
+        from workers.saliency.learned import Params as LearnedParams
+
+        scorers["learned (LOO)"] = loo
+        r = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+        scorers["learned (LOO), rotated 90°, default axes"] = lambda mesh: loo(rotate_x90(mesh))
+        scorers["learned (LOO), rotated 90°, axes rotated"] = lambda mesh: loo(
+            rotate_x90(mesh), LearnedParams(up=tuple(r @ [0, 1.0, 0]),
+                                            front=tuple(r @ [0, 0, 1.0])))
     if not a.no_peers:
         scorers["|H| (peer)"] = lambda mesh: minmax_normalise(
             np.abs(mean_curvature(mesh.vertices, mesh.faces))
         )
         scorers["random (peer)"] = lambda mesh: np.random.default_rng(0).random(len(mesh.vertices))
 
-    held_out = [""]  # the mesh being scored, for the leave-one-out SVM
     if a.svm_loo:
         loo_params = json.loads(a.svm_params)
         scorers["visual_attention svm-loo"] = svm_leave_one_out(loo_params, held_out)
         if loo_params:  # the equal-weights map with the same (cheaper) settings, to compare
             scorers["visual_attention equal (same params)"] = svm_same_params_equal(loo_params)
 
-    mesh_paths = sorted((DATA / "meshes").glob("*.obj.gz"))
-    if a.meshes:
-        mesh_paths = [p for p in mesh_paths if p.name.removesuffix(".obj.gz") in a.meshes]
-    results: dict[str, list[tuple[str, float, float, float, float, float, float]]] = {
-        n: [] for n in scorers
-    }
-    print(
-        f"{'mesh':<11}{'vertices':>9}{'rows':>7}{'mapped':>8}{'pos':>6}{'max d':>9}  "
-        + "  ".join(f"{n[:14]:>14} AUC / r / ρ / SE / SL / s" for n in scorers)
-    )
-    for path in mesh_paths:
-        name = path.name.removesuffix(".obj.gz")
-        mesh = load_welded(path)
-        verts, fix_time, positive, max_d, n_rows = fixations_on_vertices(
-            mesh, DATA / "fixations" / f"{name}.txt.gz"
-        )
-        cells = []
+    cache = Cache(a.cache)
+    mesh_names = [n for n in all_meshes if not a.meshes or n in a.meshes]
+    results: dict[str, list[tuple]] = {n: [] for n in scorers}
+    for name in mesh_names:
+        mesh = load_mesh(DATA / "meshes" / f"{name}.obj.gz")
+        verts, fix_time, positive = fixations_on_vertices(
+            mesh.vertices, load_fixations(DATA / "fixations" / f"{name}.txt.gz"))
         held_out[0] = name
+        line = []
         for method, scorer in scorers.items():
+            if method in slow and a.slow_meshes is not None and name not in a.slow_meshes:
+                continue
+            cacheable = method in chosen
+            key = f"{method}|{chosen[method].model_dump_json() if cacheable else ''}|{name}"
             t = time.perf_counter()
-            s = np.asarray(scorer(mesh), dtype=np.float64)
-            elapsed = time.perf_counter() - t
-            auc = roc_auc(s[verts], positive)
-            r, rho = correlations(s[verts], fix_time)
-            se = saliency_error(s[verts], fix_time)
-            sl = similarity(s[verts], fix_time)
-            results[method].append((name, auc, r, rho, elapsed, se, sl))
-            cells.append(
-                f"{auc:>14.3f} {r:>5.2f} {rho:>5.2f} {se:>5.3f} {sl:>5.3f} {elapsed:>5.1f}"
-            )
-        print(
-            f"{name:<11}{len(mesh.vertices):>9,}{n_rows:>7,}{len(verts):>8,}"
-            f"{int(positive.sum()):>6}{max_d:>9.2g}  " + "  ".join(cells),
-            flush=True,
-        )
 
-    print()
-    print(
-        f"{'method':<16}{'meshes':>7}{'mean AUC':>10}{'median AUC':>12}{'mean r':>8}"
-        f"{'mean ρ':>8}{'mean SE':>9}{'mean SL':>9}{'AUC>0.5':>9}{'total s':>9}"
-    )
+            def make(scorer=scorer, mesh=mesh):
+                return np.asarray(scorer(mesh), dtype=np.float64), False
+
+            got = cache.get(key, make) if cacheable else make()
+            s, cached = got
+            elapsed = float("nan") if cached else time.perf_counter() - t
+            sv = s[verts]
+            auc = roc_auc(sv, positive)
+            r, rho = correlations(sv, fix_time)
+            nss, cc, sim, kld = literature_scores(sv, fix_time, positive)
+            results[method].append((name, auc, r, rho, nss, cc, sim, kld, elapsed))
+            line.append(f"{method[:24]} {auc:.3f}/{r:.2f}")
+        print(f"{name:<11}{len(mesh.vertices):>7,} {int(positive.sum()):>5} pos  "
+              + "  ".join(line), file=sys.stderr, flush=True)
+
+    head = ("| method | meshes | mean AUC | min AUC | mean LCC | mean SRCC | mean NSS | "
+            "mean CC | mean SIM | mean KLD | s / mesh |")
+    out = [head, "|" + "---|" * 11]
     for method, rows in results.items():
-        auc = np.array([x[1] for x in rows])
-        r = np.array([x[2] for x in rows])
-        rho = np.array([x[3] for x in rows])
-        secs = sum(x[4] for x in rows)
-        se = np.array([x[5] for x in rows])
-        sl = np.array([x[6] for x in rows])
-        print(
-            f"{method:<16}{len(rows):>7}{np.nanmean(auc):>10.3f}{np.nanmedian(auc):>12.3f}"
-            f"{np.nanmean(r):>8.3f}{np.nanmean(rho):>8.3f}{np.nanmean(se):>9.3f}{np.nanmean(sl):>9.3f}"
-            f"{int(np.sum(auc > 0.5)):>6}/{len(rows):<2}{secs:>9.1f}"
-        )
+        if not rows:
+            continue
+        col = np.array([x[1:] for x in rows], dtype=np.float64)
+        m = np.nanmean(col, axis=0)
+        out.append(f"| {method} | {len(rows)} | {m[0]:.3f} | {np.nanmin(col[:, 0]):.3f} | "
+                   f"{m[1]:.3f} | {m[2]:.3f} | {m[3]:.3f} | {m[4]:.3f} | {m[5]:.3f} | "
+                   f"{m[6]:.3f} | {m[7]:.1f} |")
+    per_mesh = ["| mesh | " + " | ".join(results) + " |", "|---|" + "---|" * len(results)]
+    for name in mesh_names:
+        cells = []
+        for rows in results.values():
+            row = next((x for x in rows if x[0] == name), None)
+            cells.append(f"{row[1]:.3f} / {row[2]:.2f}" if row else "–")
+        per_mesh.append(f"| {name} | " + " | ".join(cells) + " |")
+    text = "\n".join(out) + "\n\nPer mesh (AUC / LCC):\n\n" + "\n".join(per_mesh) + "\n"
+    print(text)
+    if a.write:
+        Path(a.write).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.write).write_text(text)
 
 
 if __name__ == "__main__":

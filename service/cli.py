@@ -1,4 +1,5 @@
-"""The ``salience`` command: serve, worker, run, submit, jobs, train-attention, openapi."""
+"""The ``salience`` command: serve, worker, run, submit, jobs, train-attention, train-saliency,
+openapi."""
 
 from __future__ import annotations
 
@@ -350,6 +351,24 @@ def cmd_train_attention(args) -> int:
     return 0
 
 
+def cmd_train_saliency(args) -> int:
+    """Train the ``learned`` saliency model on meshes with eye-fixation files."""
+    from workers.saliency.learned_training import train_from_folder
+
+    def report(fraction: float, stage: str) -> None:
+        if not args.quiet:
+            print(f"\r{fraction:6.1%} {stage:<40}", end="", file=sys.stderr, flush=True)
+
+    model = train_from_folder(args.data_dir, exclude=args.exclude or (), progress=report)
+    if not args.quiet:
+        print(file=sys.stderr)
+    model.save(args.output)
+    print(json.dumps({"model": str(Path(args.output).resolve()),
+                      "meshes": [m["name"] for m in model.training["meshes"]],
+                      "trees": int(len(model.tree_start))}, indent=2))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="salience", description=__doc__)
     p.add_argument("--log-level", default="info",
@@ -407,6 +426,15 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--exclude", action="append", help="object name to leave out (repeatable)")
     t.add_argument("-q", "--quiet", action="store_true")
     t.set_defaults(func=cmd_train_attention)
+
+    ts = sub.add_parser("train-saliency",
+                        help="train the learned saliency model on meshes with fixation files")
+    ts.add_argument("data_dir", help="folder with meshes/<name>.obj[.gz] and "
+                    "fixations/<name>.txt[.gz] (rows X Y Z Nx Ny Nz time binTerm)")
+    ts.add_argument("-o", "--output", required=True, help="model file to write (.npz, no pickle)")
+    ts.add_argument("--exclude", action="append", help="object name to leave out (repeatable)")
+    ts.add_argument("-q", "--quiet", action="store_true")
+    ts.set_defaults(func=cmd_train_saliency)
 
     o = sub.add_parser("openapi", help="write the OpenAPI document")
     o.add_argument("-o", "--output", default="openapi/openapi.json")

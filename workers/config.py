@@ -38,6 +38,7 @@ class Settings:
     max_attempts: int = 2
     workers: int = 2
     attention_model: Path | None = None
+    saliency_model: Path | None = None
 
     @property
     def queue_path(self) -> Path:
@@ -67,6 +68,7 @@ def load_settings(data_dir: str | os.PathLike | None = None) -> Settings:
         max_attempts=int(_float("MAX_ATTEMPTS", 2)),
         workers=int(_float("WORKERS", 2)),
         attention_model=attention_model_path(),
+        saliency_model=saliency_model_path(),
     )
 
 
@@ -77,6 +79,13 @@ def attention_model_path() -> Path | None:
     raw = _env("ATTENTION_MODEL")
     return Path(raw).expanduser() if raw else None
 
+
+def saliency_model_path() -> Path | None:
+    """``SALIENCE_SALIENCY_MODEL``: a model written by ``salience train-saliency`` that
+    method ``learned`` uses instead of the shipped one; None when unset. Read at each
+    job, so workers pick up a change."""
+    raw = _env("SALIENCY_MODEL")
+    return Path(raw).expanduser() if raw else None
 
 
 def available_cores() -> int:

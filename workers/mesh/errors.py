@@ -25,6 +25,8 @@ CODES: dict[str, str] = {
     "animation_too_large": "frames × vertices exceeds the animation size limit",
     "bad_interest_points": "interest / salient point ids are out of range, or none is visible",
     "attention_model": "visual_attention's SVM model is missing, unreadable or not configured",
+    "saliency_model": "learned saliency's model file is missing, unreadable or for other "
+    "features",
 }
 
 

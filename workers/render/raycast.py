@@ -204,6 +204,17 @@ class Renderer:
             o[live] = o[live] + d[live] * (out["tfar"][hit] + eps)[:, None]
         return counts
 
+    def ray_distances(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """Distance (world units) from each ray's origin to its first hit, +inf on a
+        miss (thickness / shape-diameter probes from the surface inwards)."""
+        c, r = np.asarray(self.frame.centre), self.frame.radius
+        o = ((np.asarray(origins, dtype=np.float64) - c) / r).astype(np.float32)
+        d = np.asarray(directions, dtype=np.float64)
+        d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+        out = self._scene.run(np.ascontiguousarray(o), np.ascontiguousarray(d), output=1)
+        hit = out["geomID"] >= 0
+        return np.where(hit, out["tfar"].astype(np.float64) * r, np.inf)
+
     def _candidates(self, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Flat indices, rows and columns of the pixels whose rays can hit the mesh.
 

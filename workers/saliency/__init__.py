@@ -36,7 +36,8 @@ _registry: Registry[Method] = Registry("saliency method", "methods",
                                        "workers.saliency.global_rarity",
                                        "workers.saliency.animated",
                                        "workers.saliency.spectral",
-                                       "workers.saliency.visual_attention"))
+                                       "workers.saliency.visual_attention",
+                                       "workers.saliency.learned"))
 REGISTRY = _registry.entries
 register = _registry.register
 methods = _registry.all

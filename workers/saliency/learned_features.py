@@ -1,0 +1,193 @@
+"""Per-vertex features of the ``learned`` saliency method.
+
+Every feature is computed by the project's own kernels on a mesh first put in its
+canonical frame (:func:`canonical_frame`): rotated so that the caller's ``up`` is +Y
+and ``front`` is +Z (glTF's convention, the one the eye-tracking data uses), centred
+on its bounding box and scaled so the box's largest side is 2 (the data's 2×2×2
+cube). So every feature is invariant to translation and uniform scale, and to a
+rotation when ``up``/``front`` are rotated with the mesh.
+
+Groups (names in :data:`FEATURE_NAMES`, order fixed: a model stores them):
+
+- position: height ``y``, front/back ``z``, distance ``|x|`` from the symmetry plane
+  x = 0, distance from the vertical axis and from the centre, and the area-weighted
+  rank of y, z and |x| (the fraction of the surface below / behind / nearer the
+  plane; robust to how a mesh is scaled along one axis).
+- normal against the axes: n·up, n·front, |n·right|.
+- curvature: signed mean curvature (Meyer et al. 2002, Eq. 8) times the scale, and
+  its graph-smoothed value and |value| at several umbrella-smoothing scales.
+- displacement: (p − smooth_k(p)) · n, the signed distance of each vertex from its
+  graph-smoothed position at k = 1 … 64 umbrella iterations (bumps > 0, dents < 0),
+  and its |value|.
+- visibility from the renderer's view sphere (:func:`workers.render.views.sphere_views`):
+  fraction of views that see the vertex, the same for the views in front of the
+  object (z > 0) and above it (y > 0), and the mean frontal-ness max(0, n·d) over
+  the views that see it.
+- thickness: distance from the vertex along −n to the next surface (shape-diameter
+  style, one Embree ray; 2 = nothing hit), and its graph-smoothed value.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from workers.geometry.connectivity import vertex_adjacency
+from workers.geometry.curvature import mean_curvature, vertex_normals
+from workers.geometry.measures import face_areas
+from workers.geometry.proxy import laplacian_smooth
+
+#: Umbrella-smoothing iterations of the displacement and curvature scales.
+DISPLACEMENT_SCALES = (1, 2, 4, 8, 16, 32, 64)
+CURVATURE_SCALES = (2, 8, 32)
+#: Views of the visibility features and their square image size.
+VISIBILITY_VIEWS = 32
+VISIBILITY_PIXELS = 128
+
+FEATURE_NAMES: tuple[str, ...] = (
+    "y", "z", "abs_x", "radial", "centre_dist", "rank_y", "rank_z", "rank_abs_x",
+    "n_up", "n_front", "abs_n_right",
+    "H",
+    *(f"H_s{k}" for k in CURVATURE_SCALES),
+    *(f"absH_s{k}" for k in CURVATURE_SCALES),
+    *(f"disp_{k}" for k in DISPLACEMENT_SCALES),
+    *(f"absdisp_{k}" for k in DISPLACEMENT_SCALES),
+    "vis_all", "vis_front", "vis_top", "frontalness",
+    "thickness", "thickness_s8",
+)
+
+
+def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    n = np.linalg.norm(v)
+    if not n > 0:
+        raise ValueError("axis vectors must be non-zero")
+    return v / n
+
+
+def axes_rotation(up: ArrayLike, front: ArrayLike) -> NDArray[np.float64]:
+    """The rotation whose rows are (right, up, front): ``v @ R.T`` is in the canonical
+    frame. ``front`` is made orthogonal to ``up`` (Gram–Schmidt); ``right = up × front``
+    (so +Y up, +Z front gives the identity)."""
+    u = _unit(np.asarray(up, dtype=np.float64))
+    f = np.asarray(front, dtype=np.float64)
+    f = f - (f @ u) * u
+    f = _unit(f) if np.linalg.norm(f) > 1e-9 else None
+    if f is None:
+        raise ValueError("front must not be parallel to up")
+    r = np.cross(u, f)
+    return np.stack([r, u, f])
+
+
+def canonical_frame(vertices: ArrayLike, up: ArrayLike, front: ArrayLike) -> NDArray[np.float64]:
+    """Vertices rotated to (right, up, front), centred on their bounding box and
+    scaled so its largest side is 2."""
+    q = np.asarray(vertices, dtype=np.float64) @ axes_rotation(up, front).T
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    half = 0.5 * float((hi - lo).max())
+    if not half > 0:
+        raise ValueError("all vertices are at one point")
+    return (q - 0.5 * (lo + hi)) / half
+
+
+def _area_rank(values: NDArray[np.float64], weights: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Fraction of the total weight at values below each value (mid-point for ties)."""
+    order = np.argsort(values, kind="stable")
+    w = weights[order]
+    cum = np.cumsum(w) - 0.5 * w
+    out = np.empty(len(values))
+    out[order] = cum / max(float(w.sum()), 1e-300)
+    return out
+
+
+def _visibility(v: NDArray[np.float64], f: NDArray[np.int64], normals: NDArray[np.float64]):
+    import trimesh
+
+    from workers.render.raycast import Renderer
+    from workers.render.views import sphere_views, view_basis
+
+    mesh = trimesh.Trimesh(v, f, process=False)
+    renderer = Renderer(mesh, up="y")
+    n = len(v)
+    seen_all = np.zeros(n)
+    seen_front = np.zeros(n)
+    seen_top = np.zeros(n)
+    frontal = np.zeros(n)
+    views = sphere_views(VISIBILITY_VIEWS)
+    w_front = w_top = 0
+    for az, el in views:
+        cam = renderer.camera(az, el, VISIBILITY_PIXELS, VISIBILITY_PIXELS)
+        seen = renderer.visible_vertices(renderer.cast(cam)).astype(np.float64)
+        pos = view_basis(az, el, "y")[0]
+        seen_all += seen
+        frontal += seen * np.clip(normals @ pos, 0.0, 1.0)
+        if pos[2] > 0:
+            seen_front += seen
+            w_front += 1
+        if pos[1] > 0:
+            seen_top += seen
+            w_top += 1
+    frontalness = np.divide(frontal, seen_all, out=np.zeros(n), where=seen_all > 0)
+    return (seen_all / len(views), seen_front / max(w_front, 1), seen_top / max(w_top, 1),
+            frontalness, renderer)
+
+
+def _thickness(renderer, v: NDArray[np.float64], normals: NDArray[np.float64]) -> NDArray:
+    """Distance along −n to the next surface (canonical units; 2 when nothing is hit)."""
+    d = renderer.ray_distances(v - 1e-4 * normals, -normals)
+    return np.where(np.isfinite(d), np.minimum(d, 2.0), 2.0)
+
+
+def vertex_features(
+    vertices: ArrayLike, faces: ArrayLike, up: ArrayLike = (0, 1, 0),
+    front: ArrayLike = (0, 0, 1),
+) -> NDArray[np.float32]:
+    """The ``(n, len(FEATURE_NAMES))`` float32 feature matrix of a triangle mesh whose
+    vertices are all referenced (the caller restricts to referenced vertices)."""
+    f = np.asarray(faces, dtype=np.int64)
+    v = canonical_frame(vertices, up, front)
+    n = len(v)
+    normals = vertex_normals(v, f)
+    area = np.zeros(n)
+    a = face_areas(v, f) / 3.0
+    for k in range(3):
+        area += np.bincount(f[:, k], weights=a, minlength=n)
+    adjacency: sp.csr_matrix = vertex_adjacency(f, n)
+
+    cols: list[NDArray[np.float64]] = []
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    cols += [y, z, np.abs(x), np.hypot(x, z), np.linalg.norm(v, axis=1),
+             _area_rank(y, area), _area_rank(z, area), _area_rank(np.abs(x), area)]
+    cols += [normals[:, 1], normals[:, 2], np.abs(normals[:, 0])]
+
+    h = mean_curvature(v, f)
+    # Clip the rare huge values of sliver triangles so smoothing does not spread them.
+    lim = float(np.quantile(np.abs(h), 0.99)) if n else 0.0
+    h = np.clip(h, -lim, lim) if lim > 0 else h
+    cols.append(h)
+    hs, prev, done = {}, h, 0
+    for k in CURVATURE_SCALES:
+        prev = laplacian_smooth(prev, adjacency, k - done)
+        hs[k], done = prev, k
+    cols += [hs[k] for k in CURVATURE_SCALES]
+    cols += [np.abs(hs[k]) for k in CURVATURE_SCALES]
+
+    disp, cur, done = [], v.copy(), 0
+    for k in DISPLACEMENT_SCALES:
+        cur = np.stack([laplacian_smooth(cur[:, c], adjacency, k - done) for c in range(3)],
+                       axis=1)
+        done = k
+        disp.append(((v - cur) * normals).sum(axis=1))
+    cols += disp
+    cols += [np.abs(d) for d in disp]
+
+    vis_all, vis_front, vis_top, frontalness, renderer = _visibility(v, f, normals)
+    cols += [vis_all, vis_front, vis_top, frontalness]
+    thick = _thickness(renderer, v, normals)
+    cols += [thick, laplacian_smooth(thick, adjacency, 8)]
+    out = np.stack(cols, axis=1).astype(np.float32)
+    assert out.shape[1] == len(FEATURE_NAMES)
+    return out
+
+
+__all__ = ["FEATURE_NAMES", "axes_rotation", "canonical_frame", "vertex_features"]

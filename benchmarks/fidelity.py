@@ -172,18 +172,31 @@ class Cache:
         return value
 
 
-def learned_leave_one_out(held_out: list[str], meshes: list[str]):
+def learned_leave_one_out(held_out: list[str], meshes: list[str], cache_dir: str | None = None):
     """Scorer: ``learned`` with a model fitted on every fixation mesh except
     ``held_out[0]``. Each mesh's features depend on that mesh alone (no normalisation
     across meshes), so they are computed once; the held-out mesh's rows never enter
     the fit. Returns (scorer, per-mesh model cache)."""
-    from workers.saliency.learned import Params, compute
-    from workers.saliency.learned_training import find_samples, fit, prepare
+    from workers.saliency.learned import compute
+    from workers.saliency.learned_features import FEATURE_NAMES
+    from workers.saliency.learned_training import Prepared, find_samples, fit, prepare
 
     prepared = []
     for sample in find_samples(DATA):
         t = time.perf_counter()
+        key = hashlib.sha256(("|".join(FEATURE_NAMES) + sample.name).encode()).hexdigest()[:16]
+        path = Path(cache_dir) / "learned-features" / f"{key}.npz" if cache_dir else None
+        if path is not None and path.is_file():
+            with np.load(path) as z:
+                prepared.append(Prepared(sample.name, z["features"], z["vertices"], z["time"],
+                                         z["positive"], str(z["digest"])))
+            continue
         prepared.append(prepare(sample))
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            p = prepared[-1]
+            np.savez(path, features=p.features, vertices=p.vertices, time=p.time,
+                     positive=p.positive, digest=p.digest)
         print(f"learned-loo: features {sample.name} ({time.perf_counter() - t:.1f} s)",
               file=sys.stderr, flush=True)
     models: dict[str, object] = {}
@@ -194,8 +207,14 @@ def learned_leave_one_out(held_out: list[str], meshes: list[str]):
             assert all(m["name"] != name for m in models[name].training["meshes"])
         return models[name]
 
+    by_name = {p.name: p for p in prepared}
+
     def score(mesh: trimesh.Trimesh, params=None) -> np.ndarray:
-        return compute(mesh, params or Params(), model=model_for(held_out[0]))
+        if params is None:  # the held-out mesh as loaded: reuse its features
+            p = by_name[held_out[0]]
+            assert len(p.features) == len(mesh.vertices)
+            return minmax_normalise(model_for(held_out[0]).predict(p.features))
+        return compute(mesh, params, model=model_for(held_out[0]))
 
     return score, model_for
 
@@ -213,6 +232,9 @@ def main() -> None:
     ap.add_argument("--slow-meshes", nargs="*",
                     help="score local_global, global_rarity, spectral and visual_attention only "
                     "on these meshes (default: all)")
+    ap.add_argument("--rotated-meshes", nargs="*",
+                    default=["casting", "chair", "gorgoile", "michael3", "vase"],
+                    help="meshes the rotated-upload rows are scored on")
     ap.add_argument("--no-peers", action="store_true", help="skip the |H| and random peers")
     ap.add_argument("--no-learned-loo", action="store_true",
                     help="skip learned scored leave-one-mesh-out (and the rotated rows)")
@@ -247,12 +269,13 @@ def main() -> None:
     held_out = [""]  # the mesh being scored, for the leave-one-out models
     all_meshes = sorted(p.name.removesuffix(".obj.gz") for p in (DATA / "meshes").glob("*.obj.gz"))
     if not a.no_learned_loo:
-        loo, _ = learned_leave_one_out(held_out, all_meshes)
+        loo, _ = learned_leave_one_out(held_out, all_meshes, a.cache)
         from workers.saliency.learned import Params as LearnedParams
 
         scorers["learned (LOO)"] = loo
         r = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
-        scorers["learned (LOO), rotated 90°, default axes"] = lambda mesh: loo(rotate_x90(mesh))
+        scorers["learned (LOO), rotated 90°, default axes"] = lambda mesh: loo(
+            rotate_x90(mesh), LearnedParams())
         scorers["learned (LOO), rotated 90°, axes rotated"] = lambda mesh: loo(
             rotate_x90(mesh), LearnedParams(up=tuple(r @ [0, 1.0, 0]),
                                             front=tuple(r @ [0, 0, 1.0])))
@@ -280,6 +303,8 @@ def main() -> None:
         for method, scorer in scorers.items():
             if method in slow and a.slow_meshes is not None and name not in a.slow_meshes:
                 continue
+            if "rotated" in method and name not in a.rotated_meshes:
+                continue
             cacheable = method in chosen
             key = f"{method}|{chosen[method].model_dump_json() if cacheable else ''}|{name}"
             t = time.perf_counter()
@@ -289,6 +314,9 @@ def main() -> None:
 
             got = cache.get(key, make) if cacheable else make()
             s, cached = got
+            if method == "learned (LOO)" and cache.root is not None:  # for human_lod.py
+                (cache.root / "learned-loo").mkdir(parents=True, exist_ok=True)
+                np.save(cache.root / "learned-loo" / f"{name}.npy", s)
             elapsed = float("nan") if cached else time.perf_counter() - t
             sv = s[verts]
             auc = roc_auc(sv, positive)

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 FORMAT = "salience-learned-gbt-1"
 
 #: scikit-learn settings of the shipped model (``train-saliency`` uses them).
-GBT_SETTINGS = {"max_iter": 300, "learning_rate": 0.05, "max_leaf_nodes": 31,
+GBT_SETTINGS = {"max_iter": 120, "learning_rate": 0.1, "max_leaf_nodes": 31,
                 "min_samples_leaf": 40, "l2_regularization": 1.0, "max_features": 0.5,
                 "early_stopping": False, "random_state": 0}
 

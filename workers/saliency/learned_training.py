@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from workers.progress import Progress, null_progress
 
 #: Rows sampled per mesh for training (all of them when fewer).
-ROWS_PER_MESH = 8000
+ROWS_PER_MESH = 2500
 _MESH_SUFFIXES = (".obj.gz", ".obj", ".ply", ".off", ".stl")
 
 

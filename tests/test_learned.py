@@ -1,0 +1,171 @@
+"""Method ``learned``: a model trained on fixations learns the rule behind them, the
+features are invariant to translation, scale and to rotation with up/front rotated
+too, training is deterministic, and a bad model file is a coded job error."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from tests.meshes import bumpy_sphere
+from workers.mesh.errors import MeshError
+
+
+def _bumps(seed: int, subdivisions: int = 4) -> trimesh.Trimesh:
+    """A sphere with five Gaussian bumps in random directions (seeded)."""
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.icosphere(subdivisions=subdivisions)
+    v = m.vertices.copy()
+    unit = v / np.linalg.norm(v, axis=1, keepdims=True)
+    for _ in range(5):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        angle = np.arccos(np.clip(unit @ d, -1, 1))
+        v += unit * (0.3 * np.exp(-(angle / 0.25) ** 2))[:, None]
+    return trimesh.Trimesh(v, m.faces, process=False)
+
+
+def _top_rule(mesh: trimesh.Trimesh) -> np.ndarray:
+    """'Fixation time': high on bumps whose normal faces up, low elsewhere."""
+    from workers.geometry.curvature import vertex_normals
+
+    n = vertex_normals(mesh.vertices, mesh.faces)
+    radius = np.linalg.norm(mesh.vertices, axis=1)
+    return np.where((n[:, 1] > 0.5) & (radius > 1.08), 1.0, 0.02)
+
+
+def _write_dataset(root, seeds=(1, 2, 3, 4)):
+    (root / "meshes").mkdir(parents=True)
+    (root / "fixations").mkdir()
+    for s in seeds:
+        mesh = _bumps(s)
+        mesh.export(root / "meshes" / f"b{s}.obj")
+        t = _top_rule(mesh)
+        rows = np.column_stack([mesh.vertices, mesh.vertex_normals, t, (t > 0.5).astype(float)])
+        # Rows in another order than the vertices, as in the real data.
+        rows = rows[np.random.default_rng(s).permutation(len(rows))]
+        np.savetxt(root / "fixations" / f"b{s}.txt", rows)
+
+
+def _auc(scores, positive):
+    from scipy.stats import rankdata
+
+    r = rankdata(scores)
+    n_pos = positive.sum()
+    return (r[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * (len(r) - n_pos))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    from service.cli import main
+
+    root = tmp_path_factory.mktemp("learned")
+    _write_dataset(root / "data")
+    model = root / "model.npz"
+    assert main(["train-saliency", str(root / "data"), "-o", str(model), "-q"]) == 0
+    return root, model
+
+
+def test_model_learns_the_rule_of_its_training_data(trained, monkeypatch):
+    from workers.saliency.learned import Params, compute
+
+    _, model = trained
+    monkeypatch.setenv("SALIENCE_SALIENCY_MODEL", str(model))
+    test = _bumps(99)  # a mesh no training set had
+    s = compute(test, Params())
+    assert s.shape == (len(test.vertices),) and s.min() == 0.0 and s.max() == 1.0
+    assert _auc(s, _top_rule(test) > 0.5) > 0.9
+
+
+def test_training_is_deterministic(trained, tmp_path, capsys):
+    from service.cli import main
+
+    root, model = trained
+    again = tmp_path / "again.npz"
+    capsys.readouterr()
+    assert main(["train-saliency", str(root / "data"), "-o", str(again), "-q"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["meshes"] == ["b1", "b2", "b3", "b4"]
+    assert again.read_bytes() == model.read_bytes()
+
+
+def test_invariant_to_translation_and_scale():
+    from workers.saliency.learned import Params, compute
+
+    mesh = _bumps(7)
+    moved = trimesh.Trimesh(mesh.vertices * 3.7 + [10.0, -4.0, 2.5], mesh.faces, process=False)
+    a, b = compute(mesh, Params()), compute(moved, Params())
+    assert np.corrcoef(a, b)[0, 1] >= 0.99
+
+
+def test_invariant_to_rotation_with_up_and_front_rotated():
+    from scipy.spatial.transform import Rotation
+
+    from workers.saliency.learned import Params, compute
+
+    mesh = _bumps(8)
+    r = Rotation.from_euler("xyz", [35, -70, 20], degrees=True).as_matrix()
+    turned = trimesh.Trimesh(mesh.vertices @ r.T, mesh.faces, process=False)
+    a = compute(mesh, Params())
+    b = compute(turned, Params(up=tuple(r @ [0, 1.0, 0]), front=tuple(r @ [0, 0, 1.0])))
+    assert np.corrcoef(a, b)[0, 1] >= 0.95
+    # With the default axes the rotated mesh is read as another object.
+    c = compute(turned, Params())
+    assert np.corrcoef(a, c)[0, 1] < np.corrcoef(a, b)[0, 1]
+
+
+def test_up_and_front_must_not_be_parallel():
+    from pydantic import ValidationError
+
+    from workers.saliency.learned import Params
+
+    with pytest.raises(ValidationError):
+        Params(up=(0, 1, 0), front=(0, 2, 0))
+    with pytest.raises(ValidationError):
+        Params(up=(0, 0, 0))
+
+
+@pytest.mark.parametrize("content", [None, b"", b"not a zip at all", "truncated", "other"])
+def test_bad_model_file_is_a_coded_error(trained, tmp_path, monkeypatch, content):
+    from workers.saliency.learned import Params, compute
+    from workers.saliency.learned_model import load_model
+
+    _, model = trained
+    path = tmp_path / "bad.npz"
+    if content == "truncated":
+        path.write_bytes(model.read_bytes()[: len(model.read_bytes()) // 2])
+    elif content == "other":  # a valid npz that is not a model
+        np.savez(path, x=np.arange(3))
+    elif content is not None:
+        path.write_bytes(content)
+    monkeypatch.setenv("SALIENCE_SALIENCY_MODEL", str(path))
+    with pytest.raises(MeshError) as e:
+        compute(bumpy_sphere(3), Params())
+    assert e.value.code == "saliency_model"
+    assert str(path) in e.value.message
+    assert load_model(model).predict(np.zeros((2, len(load_model(model).features)))).shape == (2,)
+
+
+def test_bad_model_fails_the_job_not_the_worker(trained, tmp_path, monkeypatch):
+    from workers.pipeline import run_pipeline
+    from workers.spec import resolve_spec
+
+    monkeypatch.setenv("SALIENCE_SALIENCY_MODEL", str(tmp_path / "missing.npz"))
+    mesh = tmp_path / "m.obj"
+    bumpy_sphere(3).export(mesh)
+    with pytest.raises(MeshError) as e:
+        run_pipeline(mesh, "obj", resolve_spec({"methods": ["learned"]}), tmp_path / "out")
+    assert e.value.code == "saliency_model"
+
+
+def test_shipped_model_loads_and_matches_the_features():
+    from workers.saliency.learned import SHIPPED_MODEL
+    from workers.saliency.learned_features import FEATURE_NAMES
+    from workers.saliency.learned_model import load_model
+
+    model = load_model(SHIPPED_MODEL, FEATURE_NAMES)
+    assert model.training["meshes"] and len(model.tree_start) > 10
+    assert SHIPPED_MODEL.stat().st_size <= 20 * 1024 * 1024

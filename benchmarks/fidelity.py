@@ -12,22 +12,35 @@ rows. On the vertices that receive a row we report:
 - ROC AUC of the saliency against ``binTerm`` (rank / Mann–Whitney statistic, ties
   averaged; 0.5 = chance);
 - Pearson and Spearman correlation of the saliency with fixation ``time``;
-- Saliency Error (SE, Eq. 8 of Song et al., *Local-to-global mesh saliency*, Sec. 5.2:
-  mean |S − S_gt| of the two maps min–max normalised to [0, 1]; lower is better) and
-  Similarity (SL, Eq. 9: histogram intersection Σ min of the two maps each normalised
-  to sum 1; higher is better, 1 = identical), from
-  :mod:`workers.metrics.saliency_agreement`. The ground-truth distribution S_gt is
-  the fixation ``time`` on the mapped vertices (the same vertices as above; vertices
-  that receive no row are left out rather than counted as never looked at, because
-  for alien2, car and james the rows are only a subset of the vertices). The paper
-  scores against Schelling distributions per class; here each mesh is its own class.
+- the ground-truth map is the fixation ``time`` on the mapped vertices; vertices that
+  receive no row are left out rather than counted as never looked at, because for
+  alien2, car and james the rows are only a subset of the vertices.
+
+Also NSS, CC, SIM and KLD as the learned-saliency literature defines them
+(:func:`literature_scores`; both maps normalised to sum 1 over the vertices with a
+ground-truth row). CC is Pearson's r of the two normalised maps, so it equals the LCC
+column by construction (both are listed because both names are in use).
 
 Two peers run in the same process: ``|H|`` (min–max normalised absolute mean
 curvature, the "curvature-based model" Lee et al. and Kim et al. 2010 compare with)
 and ``random`` (uniform noise, seed 0). Nothing here tunes any method: every method
 runs with its ``Params()`` defaults.
 
-Usage: ``.venv/bin/python benchmarks/fidelity.py [METHOD ...] [--meshes NAME ...]``
+``learned`` is scored LEAVE-ONE-MESH-OUT only ("learned (LOO)"): for each mesh, a
+model fitted by :func:`workers.saliency.learned_training.fit` on the other 16 (same
+settings as the shipped model), never on it; the features of a mesh depend on that
+mesh alone (no normalisation across meshes), so they are computed once per mesh. The
+shipped model has seen all 17 and is not scored. Two more rows show orientation: the
+mesh rotated +90° about x (lying on its back) scored with the default axes (what a
+wrongly oriented upload gets), and with ``up``/``front`` rotated with it (should equal
+the unrotated score), on ``--rotated-meshes``.
+
+``--cache DIR`` keeps every method's maps (and the LOO features and maps, which
+``benchmarks/human_lod.py`` reads) between runs; ``--slow-meshes`` limits the slow
+methods to some meshes.
+
+Usage: ``.venv/bin/python benchmarks/fidelity.py [METHOD ...] [--meshes NAME ...]
+[--cache DIR] [--write FILE]``
 (default: every registered static method). ``--svm-loo`` adds ``visual_attention`` with
 its Sec. 3.4 SVM trained leave-one-out: for each mesh, on the views of the other 16
 (their ``binTerm`` fixations as interest points), never on the mesh it scores

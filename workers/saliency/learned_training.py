@@ -11,8 +11,8 @@ them (same proxy rule), so a mesh trains on what inference will see.
 The target is each mesh's fixation time divided by its maximum (so every object has
 the same range whatever the number of viewers); every mesh contributes the same number
 of sampled rows and the same total weight. The sample and the trees use fixed seeds
-(:data:`workers.saliency.learned_model.GBT_SETTINGS`): the same data gives the same
-file, byte for byte.
+(:data:`workers.saliency.learned_model.GBT_SETTINGS`) and the fit runs on one
+thread: the same data gives the same file, byte for byte, on any machine.
 """
 
 from __future__ import annotations
@@ -139,6 +139,7 @@ def fit(prepared: Iterable[Prepared], exclude: Iterable[str] = ()):
     """Gradient-boosted trees on every prepared mesh not in ``exclude``; a
     :class:`~workers.saliency.learned_model.TreeModel`."""
     from sklearn.ensemble import HistGradientBoostingRegressor
+    from threadpoolctl import threadpool_limits
 
     from workers.saliency.learned_features import FEATURE_NAMES
     from workers.saliency.learned_model import GBT_SETTINGS, TreeModel
@@ -161,7 +162,10 @@ def fit(prepared: Iterable[Prepared], exclude: Iterable[str] = ()):
     if not xs:
         raise ValueError("no training meshes (all excluded, or none found)")
     est = HistGradientBoostingRegressor(**GBT_SETTINGS)
-    est.fit(np.concatenate(xs), np.concatenate(ys), sample_weight=np.concatenate(ws))
+    # One OpenMP thread: parallel reductions could sum in another order on another
+    # core count, and the file must not depend on the machine.
+    with threadpool_limits(1, user_api="openmp"):
+        est.fit(np.concatenate(xs), np.concatenate(ys), sample_weight=np.concatenate(ws))
     import sklearn
 
     training = {"meshes": used, "settings": GBT_SETTINGS, "target": "time / max(time) per mesh",

@@ -56,7 +56,7 @@ def build_spec(spec_path: str | None, method_args: list[str] | None,
         if "=" not in item:
             raise SystemExit(f"-p expects key=value or method.key=value, got {item!r}")
         key, value = item.split("=", 1)
-        names = spec.get("methods") or {"lee2005": {}}
+        names = spec.get("methods") or {"learned": {}}
         if isinstance(names, list):
             names = {m: {} for m in names}
         if "." in key and key.split(".", 1)[0] in names:
@@ -445,7 +445,8 @@ def parser() -> argparse.ArgumentParser:
 def _spec_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spec", help="JSON job spec file (the same spec the API takes)")
     p.add_argument("-m", "--method", action="append",
-                   help="saliency method (repeatable); shorthand for spec.methods")
+                   help="saliency method (repeatable; default learned); shorthand for "
+                   "spec.methods")
     p.add_argument("-p", "--param", action="append",
                    help="method parameter: key=value (one method) or METHOD.key=value")
     p.add_argument("--simplifier", help="simplifier for the LODs (default saliency_weighted)")

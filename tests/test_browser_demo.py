@@ -110,6 +110,12 @@ def open_demo(page, base: str) -> None:
     page.wait_for_selector("body[data-ready='1']", timeout=15_000)
 
 
+def use_only(page, method: str) -> None:
+    """Tick ``method`` alone (the page starts with the default method, learned)."""
+    for box in page.locator("#methods input[data-method]").all():
+        box.set_checked(box.get_attribute("data-method") == method)
+
+
 def upload(page, data: bytes | dict[str, bytes], name: str = "bumpy.obj") -> dict:
     """Drop a file (or several, ``{name: bytes}``) into the picker, wait for the job,
     return the job as the API has it."""
@@ -189,19 +195,22 @@ def assert_same_origin(page, base: str) -> None:
 def test_upload_shows_saliency_and_colormap_switch_recolours(page, server, mesh_obj, tmp_path):
     open_demo(page, server.base)
     assert page.locator("#notice").is_hidden(), page.locator("#notice").inner_text()
+    # The default method is learned (trained on human fixations).
+    assert [b.get_attribute("data-method") for b in page.locator(
+        "#methods input[data-method]:checked").all()] == ["learned"]
     job = upload(page, mesh_obj)
-    assert job["spec"]["colormap"] == "heat" and job["spec"]["color_by"] == "lee2005"
-    wait_view(page, "lee2005 heat 0 single")
+    assert job["spec"]["colormap"] == "heat" and job["spec"]["color_by"] == "learned"
+    wait_view(page, "learned heat 0 single")
     bg = background(page)
     heat = shot(page, tmp_path, "01-saliency-heat.png")
     assert_shows_model(heat, bg)
-    # The client colours vertices from _SALIENCY_LEE2005 through /v1/colormaps; with the
+    # The client colours vertices from _SALIENCY_LEARNED through /v1/colormaps; with the
     # job's own map that is the server's COLOR_0, to float precision.
     worst = page.evaluate("window.salience.viewer.then(v => v.instance.check())")
     assert worst < 1e-3, f"client colours differ from COLOR_0 by {worst}"
 
     page.select_option("#view-colormap", "gray")
-    wait_view(page, "lee2005 gray 0 single")
+    wait_view(page, "learned gray 0 single")
     gray = shot(page, tmp_path, "02-saliency-gray.png")
     assert_shows_model(gray, bg)
     assert mean_diff(heat, gray) > 5, "switching the colour map did not change the drawing"
@@ -214,7 +223,7 @@ def test_upload_shows_saliency_and_colormap_switch_recolours(page, server, mesh_
                 Array.from(d.getImageData(c.width - 1, 0, 1, 1).data)];
     }""")
     assert ends == [[0, 0, 0, 255], [255, 255, 255, 255]]
-    assert "lee2005" in page.inner_text("#legend-title")
+    assert "learned" in page.inner_text("#legend-title")
 
     # Every artifact has a download link, and a link downloads the artifact.
     names = [a["name"] for a in job["artifacts"]]
@@ -222,7 +231,7 @@ def test_upload_shows_saliency_and_colormap_switch_recolours(page, server, mesh_
     with page.expect_download() as dl:
         page.click("#downloads a:text-is('report.json')")
     report = json.loads(Path(dl.value.path()).read_text())
-    assert report["spec"]["methods"]["lee2005"]["scales"] == [2.0, 3.0, 4.0, 5.0, 6.0]
+    assert report["spec"]["methods"]["learned"]["up"] == [0.0, 1.0, 0.0]
     assert_same_origin(page, server.base)
 
 
@@ -234,7 +243,7 @@ def test_a_gltf_with_its_bin_files_uploads_together(page, server, tmp_path):
     open_demo(page, server.base)
     job = upload(page, files)
     assert job["input"]["format"] == "gltf" and job["input"]["name"] == "model.gltf"
-    wait_view(page, "lee2005 heat 0 single")
+    wait_view(page, "learned heat 0 single")
     assert_shows_model(shot(page, tmp_path, "12-gltf-with-bin.png"), background(page))
 
 
@@ -242,6 +251,7 @@ def test_changed_parameters_give_a_different_map(page, server, mesh_obj, tmp_pat
     """Only lee2005 is registered, so "switching method" is tested as two lee2005 jobs
     with different parameters: the parameter form is generated from its JSON schema."""
     open_demo(page, server.base)
+    use_only(page, "lee2005")
     scales = page.locator("#param-lee2005-scales")
     assert scales.input_value() == "2, 3, 4, 5, 6"  # defaults are shown
     upload(page, mesh_obj)
@@ -275,7 +285,7 @@ def test_lod_slider_and_side_by_side(page, server, mesh_obj, tmp_path):
     lods = job["stats"]["lods"]
     assert len(lods) == 3
     assert {"lod1.glb", "lod2.glb", "lod3.glb", "lods.glb"} <= {a["name"] for a in job["artifacts"]}
-    wait_view(page, "lee2005 heat 0 single")
+    wait_view(page, "learned heat 0 single")
     bg = background(page)
     original = shot(page, tmp_path, "05-lod0-original.png")
     # The table: the original and one row per level, with faces and Hausdorff numbers.
@@ -285,7 +295,7 @@ def test_lod_slider_and_side_by_side(page, server, mesh_obj, tmp_path):
     assert rows.nth(3).locator("td").nth(3).inner_text().endswith("%")
 
     page.fill("#lod-slider", "3")
-    wait_view(page, "lee2005 heat 3 single")
+    wait_view(page, "learned heat 3 single")
     assert page.inner_text("#lod-label") == f"LOD 3 · {lods[2]['faces']:,} faces"
     coarse = shot(page, tmp_path, "06-lod3.png")
     assert_shows_model(coarse, bg)
@@ -293,7 +303,7 @@ def test_lod_slider_and_side_by_side(page, server, mesh_obj, tmp_path):
 
     page.check("#compare")
     page.check("#wireframe")
-    wait_view(page, "lee2005 heat 3 side")
+    wait_view(page, "learned heat 3 side")
     side = shot(page, tmp_path, "07-lod3-side-by-side-wireframe.png")
     h, w, _ = side.shape
     left, right = side[:, : w // 2], side[:, w - w // 2 :]
@@ -310,12 +320,12 @@ def test_no_request_leaves_the_origin(page, server, tmp_path):
     page.evaluate("document.body.dataset.jobStatus = ''")
     page.click("#sample")
     page.wait_for_selector("body[data-job-status='succeeded']", timeout=JOB_TIMEOUT_MS)
-    wait_view(page, "lee2005 heat 0 single")
+    wait_view(page, "learned heat 0 single")
     shot(page, tmp_path, "09-sample-shape.png")
     n = int(page.get_attribute("#lod-slider", "max"))
     for level in range(1, n + 1):
         page.fill("#lod-slider", str(level))
-        wait_view(page, f"lee2005 heat {level} single")
+        wait_view(page, f"learned heat {level} single")
     shot(page, tmp_path, f"09-sample-shape-lod{n}.png")
     assert "succeeded" in page.inner_text("#job-status")
     assert "100 %" in page.inner_text("#job-status")
@@ -328,6 +338,7 @@ def test_no_request_leaves_the_origin(page, server, tmp_path):
 
 def test_api_errors_are_shown_as_the_api_words_them(page, server, mesh_obj):
     open_demo(page, server.base)
+    use_only(page, "lee2005")
     page.click("#methods details summary")
     page.fill("#param-lee2005-epsilon_fraction", "5")
     # Dropped on the viewer, not the box: the whole page takes a drop.
@@ -380,7 +391,7 @@ def test_api_key_prompt(browser, tmp_path_factory, mesh_obj, tmp_path):
         assert panel.is_hidden()
         # The key travels with the upload, the long polls, the GLB loads and downloads.
         upload(page, mesh_obj)
-        wait_view(page, "lee2005 heat 0 single")
+        wait_view(page, "learned heat 0 single")
         with page.expect_download() as dl:
             page.click("#downloads a:text-is('report.json')")
         assert json.loads(Path(dl.value.path()).read_text())["spec"]["colormap"] == "heat"

@@ -276,8 +276,8 @@ def test_report_records_spec_and_stats(embedded):
     # the environment sets SALIENCE_THREADS).
     expected = int(os.environ.get("SALIENCE_THREADS") or max(1, available_cores() // 2))
     assert report["stats"]["threads"] == expected
-    assert report["spec"]["color_by"] == "lee2005"
-    assert set(report["timings_s"]) >= {"load", "repair", "lee2005"}
+    assert report["spec"]["color_by"] == "learned"  # the default method
+    assert set(report["timings_s"]) >= {"load", "repair", "learned"}
 
 
 def test_stopping_serve_stops_its_workers(tmp_path):

@@ -79,10 +79,11 @@ class JobSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     methods: dict[str, dict[str, Any]] | list[str] = Field(
-        default_factory=lambda: {"lee2005": {}},
+        default_factory=lambda: {"learned": {}},
         description="Saliency methods to compute: a list of names, or an object mapping "
         "each name to its parameters (see GET /v1/methods; omitted parameters take the "
-        "paper's defaults).",
+        "paper's defaults). Default: learned, the method trained on human eye fixations "
+        "(the best predictor of where people look in benchmarks/results/fidelity.md).",
     )
     color_by: str | None = Field(
         default=None, description="Method whose map colours the GLB (default: the first)."

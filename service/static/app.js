@@ -131,7 +131,9 @@ function buildMethods(methods) {
     const head = document.createElement("label");
     const use = document.createElement("input");
     use.type = "checkbox";
-    use.checked = i === 0; // one method is enough to start; more cost more time
+    // One method is enough to start (more cost more time): the product's default,
+    // learned, where the server has it, else the first.
+    use.checked = methods.some((x) => x.name === "learned") ? m.name === "learned" : i === 0;
     use.dataset.method = m.name;
     head.append(use, ` ${m.title}`);
     const ref = document.createElement("div");

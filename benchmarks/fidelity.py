@@ -286,12 +286,12 @@ def main() -> None:
         from workers.saliency.learned import Params as LearnedParams
 
         scorers["learned (LOO)"] = loo
-        r = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+        rot = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # as rotate_x90
         scorers["learned (LOO), rotated 90°, default axes"] = lambda mesh: loo(
             rotate_x90(mesh), LearnedParams())
         scorers["learned (LOO), rotated 90°, axes rotated"] = lambda mesh: loo(
-            rotate_x90(mesh), LearnedParams(up=tuple(r @ [0, 1.0, 0]),
-                                            front=tuple(r @ [0, 0, 1.0])))
+            rotate_x90(mesh), LearnedParams(up=tuple(rot @ [0, 1.0, 0]),
+                                            front=tuple(rot @ [0, 0, 1.0])))
     if not a.no_peers:
         scorers["|H| (peer)"] = lambda mesh: minmax_normalise(
             np.abs(mean_curvature(mesh.vertices, mesh.faces))

@@ -261,7 +261,18 @@ def main() -> None:
                     help='JSON params per method instead of its defaults, e.g. '
                     '\'{"local_global": {"algorithm": "exact"}}\'')
     ap.add_argument("--write", help="results file (markdown) to write")
+    ap.add_argument("--json", help="also write the per-mesh rows to this JSON file")
+    ap.add_argument("--merge", nargs="*",
+                    help="only build the table from --json files of runs on disjoint meshes")
     a = ap.parse_args()
+    if a.merge:
+        results: dict[str, list] = {}
+        for f in a.merge:
+            for method, rows in json.loads(Path(f).read_text()).items():
+                results.setdefault(method, []).extend(tuple(r) for r in rows)
+        order = sorted({r[0] for rows in results.values() for r in rows})
+        write_tables(results, order, a.write)
+        return
     overrides = json.loads(a.params)
 
     table = methods()
@@ -340,6 +351,12 @@ def main() -> None:
         print(f"{name:<11}{len(mesh.vertices):>7,} {int(positive.sum()):>5} pos  "
               + "  ".join(line), file=sys.stderr, flush=True)
 
+    if a.json:
+        Path(a.json).write_text(json.dumps(results))
+    write_tables(results, mesh_names, a.write)
+
+
+def write_tables(results: dict[str, list], mesh_names: list[str], write: str | None) -> None:
     head = ("| method | meshes | mean AUC | min AUC | mean LCC | mean SRCC | mean NSS | "
             "mean CC | mean SIM | mean KLD | s / mesh |")
     out = [head, "|" + "---|" * 11]
@@ -360,9 +377,9 @@ def main() -> None:
         per_mesh.append(f"| {name} | " + " | ".join(cells) + " |")
     text = "\n".join(out) + "\n\nPer mesh (AUC / LCC):\n\n" + "\n".join(per_mesh) + "\n"
     print(text)
-    if a.write:
-        Path(a.write).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.write).write_text(text)
+    if write:
+        Path(write).parent.mkdir(parents=True, exist_ok=True)
+        Path(write).write_text(text)
 
 
 if __name__ == "__main__":

@@ -106,4 +106,4 @@ def test_lod_spec_validation():
         resolve_spec({"simplifier": {"name": "qem"}})
     assert e.value.field == "lods"
     spec = resolve_spec({"lods": [0.5, {"faces": 100}]})
-    assert spec.simplifier.name == "saliency_weighted" and spec.simplifier.saliency == "lee2005"
+    assert spec.simplifier.name == "saliency_weighted" and spec.simplifier.saliency == "learned"

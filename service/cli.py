@@ -1,4 +1,5 @@
-"""The ``salience`` command: serve, worker, run, submit, jobs, train-attention, openapi."""
+"""The ``salience`` command: serve, worker, run, submit, jobs, train-attention, train-saliency,
+openapi."""
 
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ def build_spec(spec_path: str | None, method_args: list[str] | None,
         if "=" not in item:
             raise SystemExit(f"-p expects key=value or method.key=value, got {item!r}")
         key, value = item.split("=", 1)
-        names = spec.get("methods") or {"lee2005": {}}
+        names = spec.get("methods") or {"learned": {}}
         if isinstance(names, list):
             names = {m: {} for m in names}
         if "." in key and key.split(".", 1)[0] in names:
@@ -390,6 +391,24 @@ def cmd_train_attention(args) -> int:
     return 0
 
 
+def cmd_train_saliency(args) -> int:
+    """Train the ``learned`` saliency model on meshes with eye-fixation files."""
+    from workers.saliency.learned_training import train_from_folder
+
+    def report(fraction: float, stage: str) -> None:
+        if not args.quiet:
+            print(f"\r{fraction:6.1%} {stage:<40}", end="", file=sys.stderr, flush=True)
+
+    model = train_from_folder(args.data_dir, exclude=args.exclude or (), progress=report)
+    if not args.quiet:
+        print(file=sys.stderr)
+    model.save(args.output)
+    print(json.dumps({"model": str(Path(args.output).resolve()),
+                      "meshes": [m["name"] for m in model.training["meshes"]],
+                      "trees": int(len(model.tree_start))}, indent=2))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="salience", description=__doc__)
     p.add_argument("--log-level", default="info",
@@ -451,6 +470,15 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("-q", "--quiet", action="store_true")
     t.set_defaults(func=cmd_train_attention)
 
+    ts = sub.add_parser("train-saliency",
+                        help="train the learned saliency model on meshes with fixation files")
+    ts.add_argument("data_dir", help="folder with meshes/<name>.obj[.gz] and "
+                    "fixations/<name>.txt[.gz] (rows X Y Z Nx Ny Nz time binTerm)")
+    ts.add_argument("-o", "--output", required=True, help="model file to write (.npz, no pickle)")
+    ts.add_argument("--exclude", action="append", help="object name to leave out (repeatable)")
+    ts.add_argument("-q", "--quiet", action="store_true")
+    ts.set_defaults(func=cmd_train_saliency)
+
     o = sub.add_parser("openapi", help="write the OpenAPI document")
     o.add_argument("-o", "--output", default="openapi/openapi.json")
     o.set_defaults(func=cmd_openapi)
@@ -460,7 +488,8 @@ def parser() -> argparse.ArgumentParser:
 def _spec_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spec", help="JSON job spec file (the same spec the API takes)")
     p.add_argument("-m", "--method", action="append",
-                   help="saliency method (repeatable); shorthand for spec.methods")
+                   help="saliency method (repeatable; default learned); shorthand for "
+                   "spec.methods")
     p.add_argument("-p", "--param", action="append",
                    help="method parameter: key=value (one method) or METHOD.key=value")
     p.add_argument("--simplifier", help="simplifier for the LODs (default saliency_weighted)")

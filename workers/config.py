@@ -39,6 +39,7 @@ class Settings:
     workers: int = 2
     attention_model: Path | None = None
     retention_days: float = 30.0
+    saliency_model: Path | None = None
 
     @property
     def retention_s(self) -> float | None:
@@ -74,6 +75,7 @@ def load_settings(data_dir: str | os.PathLike | None = None) -> Settings:
         workers=int(_float("WORKERS", 2)),
         attention_model=attention_model_path(),
         retention_days=_retention_days(),
+        saliency_model=saliency_model_path(),
     )
 
 
@@ -94,6 +96,13 @@ def attention_model_path() -> Path | None:
     raw = _env("ATTENTION_MODEL")
     return Path(raw).expanduser() if raw else None
 
+
+def saliency_model_path() -> Path | None:
+    """``SALIENCE_SALIENCY_MODEL``: a model written by ``salience train-saliency`` that
+    method ``learned`` uses instead of the shipped one; None when unset. Read at each
+    job, so workers pick up a change."""
+    raw = _env("SALIENCY_MODEL")
+    return Path(raw).expanduser() if raw else None
 
 
 def available_cores() -> int:

@@ -28,6 +28,8 @@ CODES: dict[str, str] = {
     "bad_interest_points": "interest / salient point ids are out of range, or none is visible",
     "lod_too_large": "a level of detail asks for as many faces as the level above it, or more",
     "attention_model": "visual_attention's SVM model is missing, unreadable or not configured",
+    "saliency_model": "learned saliency's model file is missing, unreadable or for other "
+    "features",
 }
 
 

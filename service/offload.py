@@ -16,7 +16,6 @@ die raises :class:`HelperDied`.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import multiprocessing
 import os
@@ -25,22 +24,14 @@ import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
+from workers.lifetime import die_with_parent
+
 _lock = threading.Lock()
 _pool: ProcessPoolExecutor | None = None
 
 
 class HelperDied(RuntimeError):
     """The helper process died while checking an upload."""
-
-
-def _die_with_parent() -> None:
-    """Helper initializer: SIGKILL when the server dies (Linux ``PR_SET_PDEATHSIG``)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))
-    except OSError:  # not Linux
-        return
-    if os.getppid() == 1:  # the server died before the signal was armed
-        os._exit(1)
 
 
 def _new_pool() -> ProcessPoolExecutor:
@@ -51,7 +42,8 @@ def _new_pool() -> ProcessPoolExecutor:
     thread starts the helper and then waits for good.
     """
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_die_with_parent)
+                               initializer=die_with_parent,
+                               initargs=(signal.SIGKILL, os.getpid()))
     started = threading.Event()
 
     def keeper() -> None:

@@ -37,7 +37,7 @@ def test_redis_postgres_end_to_end(scaleout, tmp_path):
         scene = trimesh.load(io.BytesIO(data), file_type="glb", process=False)
         out = next(iter(scene.geometry.values()))
         assert len(out.vertices) == len(mesh.vertices)
-        assert out.vertex_attributes["_SALIENCY_LEE2005"].dtype == np.float32
+        assert out.vertex_attributes["_SALIENCY_LEARNED"].dtype == np.float32  # the default method
         assert np.asarray(out.visual.vertex_colors).shape[0] == len(mesh.vertices)
     # The job records really are in PostgreSQL.
     import psycopg

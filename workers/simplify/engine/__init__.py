@@ -201,11 +201,8 @@ def collapse(
     faces touching the band times the level's reduction, what the band would
     lose at the target's density. The band is then unlocked and one global heap
     finishes the level; the next level partitions again from the current best
-    edges (only the band's ring is re-scored). ``benchmarks/simplify.py`` on
-    the 2-core machine, Lee weights, 1.07M faces → 10 %: one thread 2.63 s, two
-    1.70 s on midpoint-subdivided igea (64 rounds, 95 % of the rounds' time on
-    both cores; Hausdorff mean and salient-region error equal to the
-    one-thread run's within 1 %); 4.60 s → 2.54 s on Loop-subdivided igea.
+    edges (only the band's ring is re-scored). Its speed-up, and its error
+    against the one-thread run's, are in ``benchmarks/results/engine_experiments.md``.
 
     Sweep phase (a level that starts with at least 500,000 faces and removes at
     least 50,000, on the partitioned pass's ranges or on one thread): before
@@ -226,29 +223,10 @@ def collapse(
     pops collapses all over the surface, so nearly every collapse starts with
     cold memory; a sweep walks the surface. This is fast-simplification's own
     schedule (threshold passes over the mesh) for the cheap early collapses,
-    whose order matters least; the costly last ones stay greedy. Measured on
-    the 2-core machine (shared and noisy: runs drift by ±20 % over minutes, so
-    variants were interleaved), saliency-weighted, 2 threads, → 10 %:
-
-    - Loop-subdivided igea, 1.07M faces, median of 3: greedy 5.03 s, sweeps
-      3.76 s (−25 %), fast-simplification 2.10 s; Hausdorff mean +4.7 %,
-      salient-region error −0.3 %. Percentiles 0.5 / 0.7, or a greedy
-      twentieth, were no faster (3.59–3.80 s) and had up to +12 % error.
-    - Midpoint-subdivided igea, before free-collapse levels were left to the
-      heap (heap rounds of free collapses first, then sweeps): 1.07M faces,
-      5 alternations, 2.86–3.44 s against 3.14–3.82 s greedy (−9 %); 4.3M
-      faces 1.2× slower in three single runs, although no sweep pass ran there
-      (the free collapses reached the last tenth first). Both now take no
-      sweeps, so default and greedy are one code path there, and the
-      benchmark's single 4.3M runs still differ by 1.23× (18.9 s against
-      15.3 s): at that size the order of the runs in one process (fresh
-      memory after fast-simplification's run) weighs more than the schedule,
-      and the 1.2× was most likely that too.
-    - Below 500K faces (horse, nefertiti, igea 269K) the sweeps changed the
-      time by −18 % to +9 %, within the noise, and raised the Hausdorff mean
-      of saliency-weighted LODs at 5 % and 1 % by 2–6 % (e.g. igea 1 %: 1.11 →
-      1.15 of ``qem``'s; blended and preserve ±2 %). So levels that start below
-      500K faces are all greedy.
+    whose order matters least; the costly last ones stay greedy. Levels that
+    start below 500K faces are all greedy: there the sweeps saved no time and
+    raised the error of saliency-weighted LODs (``benchmarks/results/
+    engine_experiments.md`` has the measurements behind both thresholds).
 
     Tests check the sweeps against the exact order on three bumped spheres
     and that the sweeps alone keep the salient bump (57 of its vertices at 500
@@ -264,47 +242,27 @@ def collapse(
     8-ary heap that is updated in place. After a collapse only the new vertex and
     those neighbours whose best edge touched the collapsed pair are re-scored
     (a neighbour whose best edge lies elsewhere only compares it with its new
-    edge). Measured on igea (269K faces → 10 %), stale pops of the lazy heap
-    (≈ 9 per collapse, each a full sift through ~1.2M entries) were most of the
-    run time; the per-vertex heap pops the global cheapest edge all the same.
+    edge). Stale pops of the lazy heap were most of its run time; the per-vertex
+    heap pops the global cheapest edge all the same.
     Each vertex also keeps its second-cheapest edge, exact or marked unknown
     (its key can only be trusted while neither its own edges nor that partner's
     quadric changed, and the update rules keep it exact or drop it): a neighbour
     whose best edge went with the collapse takes the better of its second best
-    and the new edge instead of re-scoring all its edges. Per collapse on igea
-    (269K faces → 10 %): 7.1 edges re-scored around the new vertex plus 2.3 full
-    re-scores of a neighbour (~6.5 edges each) before; most of the full re-scores
-    now go. Measured in one process on the quiet machine, saliency-weighted at
-    1.07M faces → 10 %: 3.78 s → 3.41 s of CPU (fast-simplification 1.44 s).
+    and the new edge instead of re-scoring all its edges. This
+    avoids most full re-scores of a neighbour (counts and times in the log).
     When a vertex's best edge fails a validity test, the vertex is re-keyed with
     its cheapest edge that passes, or leaves the heap until a collapse next to
     it; if the heap runs dry before the target, it is rebuilt from all live
     vertices, once per run of progress, so targets are met unless no valid
     collapse exists at all.
 
-    Memory layout (measured on igea subdivided to 1.07M faces → 10 %, shared
-    2-core machine; each change against the previous in one process): the
-    initial heap scores each edge once for both endpoints (heap build 0.49 →
-    0.31 s); position, quadric, both best keys and both partners (int32) of a
-    vertex share one 128-byte row (−5 to −10 %; saliency, read only by the
-    blended key, lives apart); faces and refs are int32 (−7 %); vertices
-    and faces are worked on in Morton order and mapped back (−8 %). Together the
-    engine went from ~3.8 s to ~3.1 s of CPU there (fast-simplification: ~1.5 s).
-    The per-collapse cost is memory latency: ~3 µs on a cache-sized mesh,
-    ~11 µs at 330K faces, with the same number of heap pops per collapse. Two
-    ideas were measured and dropped: lazy re-keying of neighbours whose best edge
-    vanished (re-scored at their next pop instead of at once) was ~5 % slower —
-    the eager re-score reads a neighbourhood that the collapse just brought into
-    cache — and a two-tier queue (small heap below a threshold plus an unordered
-    pool) did not help, as heap sifts are not the bottleneck. Two more, measured
-    and dropped (quiet machine, 1.07M and 269K faces): a lazy increase-key
-    (leave a raised key's node in place as a lower bound, re-sift it when it
-    surfaces: 2.7 stale pops per collapse) was ~3 % slower; taking collapses in
-    batches of heap entries within a factor 1.25 of the cheapest key, sorted by
-    memory address for locality, gained ≤ 5 % at 269K with equal error, and
-    only wider windows (unbounded factor) gained more (−27 to −36 %) at up to
-    +15 % error at 1 % of the faces. The one-pass quadric build below saves
-    77 MB of temporaries at 1M faces but no time.
+    Memory layout: the initial heap scores each edge once for both endpoints;
+    position, quadric, both best keys and both partners (int32) of a vertex share
+    one 128-byte row (saliency, read only by the blended key, lives apart); faces
+    and refs are int32; vertices and faces are worked on in Morton order and mapped
+    back. The per-collapse cost is memory latency, not heap sifts. The variants
+    measured and dropped (lazy re-keying, a two-tier queue, a lazy increase-key,
+    address-sorted batches) are in ``benchmarks/results/engine_experiments.md``.
     """
     workers = max(1, int(threads if threads is not None else job_threads()))
     schedule, trace = current()
@@ -332,10 +290,9 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
     diag = float(np.linalg.norm(hi - lo)) or 1.0
     centre = 0.5 * (lo + hi)
     # Work on vertices and faces sorted along a space-filling curve, so that a
-    # collapse's neighbourhood is close in memory (~8 % faster at 1M faces);
-    # snapshots map back. int32 indices halve the traffic of faces and refs
-    # (~7 %). Setup passes are fused: on the shared machine every extra pass
-    # over a fresh 1M-face array cost tens of milliseconds.
+    # collapse's neighbourhood is close in memory; snapshots map back. int32
+    # indices halve the traffic of faces and refs. Setup passes are fused: every
+    # extra pass over a fresh large array costs memory bandwidth.
     order, inv, forder = spatial_order(pos0, faces_in, 10)
     rows, faces_w = gather(pos0, faces_in, order, inv, forder, centre, diag)
     pos = rows[:, 0:3]

@@ -23,21 +23,13 @@ import trimesh
 
 from tests.conftest import start_embedded
 from tests.meshes import encode, obj_text, sphere
+from tests.test_bad_input import _error  # the error-body check, one copy
 
 pytestmark = pytest.mark.slow
 
 BOUNDARY = "hostileBoundary7"
 CTYPE = {"content-type": f"multipart/form-data; boundary={BOUNDARY}"}
 KEYS = {"a": {"X-API-Key": "key-a"}, "b": {"X-API-Key": "key-b"}}
-
-
-def _error(r, status: int, code: str | None = None) -> dict:
-    assert r.status_code == status, r.text
-    body = r.json()
-    assert set(body) == {"error"} and body["error"]["message"], body
-    if code:
-        assert body["error"]["code"] == code, body
-    return body["error"]
 
 
 def _part(name: str, data: bytes, filename: str | None = None) -> bytes:

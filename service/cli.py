@@ -38,10 +38,13 @@ def _parse_value(text: str):
 def build_spec(spec_path: str | None, method_args: list[str] | None,
                param_args: list[str] | None, simplifier: str | None = None,
                lod_args: list[str] | None = None, smooth: bool = False,
-               sample: int | None = None, segment: str | None = None) -> dict:
+               sample: int | None = None, segment: str | None = None,
+               integrate: bool = False) -> dict:
     """The JSON spec from ``--spec`` plus the ``-m``/``-p``/``--simplifier``/``--lod``/
-    ``--smooth``/``--sample``/``--segment`` shorthands."""
+    ``--smooth``/``--sample``/``--segment``/``--integrate`` shorthands."""
     spec: dict = json.loads(Path(spec_path).read_text()) if spec_path else {}
+    if integrate:
+        spec["integrate"] = spec.get("integrate") or {}
     if smooth:
         spec["smooth"] = spec.get("smooth") or {}
     if sample is not None:
@@ -240,9 +243,11 @@ def _run_one(args, paths: list[Path], output: Path, bar) -> dict | int:
     tmp = tempfile.TemporaryDirectory()
     try:
         spec = resolve_spec(build_spec(args.spec, args.method, args.param, args.simplifier,
-                                       args.lod, args.smooth, args.sample, args.segment))
-        # The same steps as the HTTP door: unpack .gz, embed a glTF's files, pack frames.
-        f = prepare_files(paths, Path(tmp.name), args.format)
+                                       args.lod, args.smooth, args.sample, args.segment,
+                                       args.integrate))
+        # The same steps as the HTTP door: unpack .gz, embed a glTF's files, pack frames
+        # (or scans).
+        f = prepare_files(paths, Path(tmp.name), args.format, spec.integrate is not None)
     except SpecError as exc:
         tmp.cleanup()
         bar.close()
@@ -333,7 +338,7 @@ def _client(args):
 
 def cmd_submit(args) -> int:
     spec = build_spec(args.spec, args.method, args.param, args.simplifier, args.lod,
-                      args.smooth, args.sample, args.segment)
+                      args.smooth, args.sample, args.segment, args.integrate)
     if args.callback:
         spec["callback"] = {"url": args.callback}
         if args.callback_event:
@@ -420,28 +425,6 @@ def openapi_document() -> dict:
                                             database_url=f"sqlite:///{tmp}/jobs.sqlite3",
                                             api_keys=())
         return create_app(settings).openapi()
-
-
-def cmd_integrate(args) -> int:
-    """``salience integrate``: saliency-guided integration of registered scans."""
-    from service.intake import formats
-    from workers.mesh.errors import MeshError
-    from workers.segmentation.scans import IntegrationError, integrate_files
-
-    paths = [Path(m) for m in args.scans]
-    try:
-        fmts = []
-        for path in paths:
-            if not path.is_file():
-                raise IntegrationError(f"{path}: no such file")
-            with path.open("rb") as fh:
-                fmts.append(formats.detect_format(path.name, fh.read(4096)))
-        report = integrate_files(paths, fmts, args.output, args.method)
-    except (IntegrationError, MeshError, IntakeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps({k: report[k] for k in ("points", "salient_points", "timings_s")}))
-    return 0
 
 
 def cmd_openapi(args) -> int:
@@ -547,15 +530,6 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
 
-    ig = sub.add_parser("integrate", help="integrate registered range scans, guided by "
-                        "their salient regions (002 Sec. 5.3), into integrated.ply")
-    ig.add_argument("scans", nargs="+", help="two or more registered scans (meshes)")
-    ig.add_argument("-o", "--output", required=True, help="output directory")
-    ig.add_argument("--method", default="spectral",
-                    help="multi-scale saliency method that segments each scan (spectral or "
-                    "lee2005)")
-    ig.set_defaults(func=cmd_integrate)
-
     sb = sub.add_parser("submit", help="submit a mesh to a running server")
     sb.add_argument("mesh", nargs="+", help="a mesh, a zip of frames, or several frame files")
     _spec_args(sb)
@@ -646,6 +620,10 @@ def _spec_args(p: argparse.ArgumentParser) -> None:
                    help="salient-region segmentation of METHOD's per-scale maps (002 Sec. "
                    "5.2; spectral or lee2005, which must be among the methods); shorthand "
                    "for spec.segment")
+    p.add_argument("--integrate", action="store_true",
+                   help="the files are two or more registered range scans: integrate them "
+                   "guided by their salient regions (002 Sec. 5.3) into integrated.ply/.glb "
+                   "(spec.integrate; needs -m spectral or -m lee2005)")
 
 
 def _server_args(p: argparse.ArgumentParser, env) -> None:

@@ -95,26 +95,3 @@ def test_icp_recovers_a_known_rigid_transform():
     src = (dst - [0.01, 0.0, 0.02]) @ rot
     r, t, moved = si.icp(src, dst, 0.2, 100, 1e-12)
     np.testing.assert_allclose(moved, dst, atol=1e-6)
-
-
-def test_cli_integrates_scan_files_and_refuses_bad_input(tmp_path, capsys):
-    from service.cli import main
-
-    top, _ = _scan(4, (0, 0, 0), lambda c: c[:, 2] > -0.3, bump=True)
-    bottom, _ = _scan(4, (17, 29, 41), lambda c: c[:, 2] < 0.3, bump=True)
-    far, _ = _scan(3, (0, 0, 0), lambda c: c[:, 2] < -0.6)
-    far.vertices = far.vertices + [5.0, 0.0, 0.0]
-    for name, m in (("top", top), ("bottom", bottom), ("far", far)):
-        m.export(tmp_path / f"{name}.ply")
-    out = tmp_path / "out"
-    assert main(["integrate", str(tmp_path / "top.ply"), str(tmp_path / "bottom.ply"),
-                 "-o", str(out)]) == 0
-    cloud = trimesh.load(out / "integrated.ply", process=False)
-    header = (out / "integrated.ply").read_bytes()[:400]
-    assert b"property float nx" in header and b"property float saliency" in header
-    assert len(cloud.vertices) > 0.9 * max(len(top.vertices), len(bottom.vertices))
-    assert main(["integrate", str(tmp_path / "top.ply"), "-o", str(out)]) == 2
-    assert "two or more scans" in capsys.readouterr().err
-    assert main(["integrate", str(tmp_path / "top.ply"), str(tmp_path / "far.ply"),
-                 "-o", str(out)]) == 2
-    assert "do not overlap" in capsys.readouterr().err

@@ -68,12 +68,19 @@ def run_pipeline(
     ``lod<N>_animation.glb`` (one face list for every frame); with ``thumbnail``: the
     thumbnails.
 
+    A scan integration job (``spec.integrate``) is
+    :func:`workers.pipeline_scans.run_integration`'s.
+
     ``resources`` is the folder an OBJ's material library and textures are read
     from (the command line's; see :func:`workers.mesh.load.load_mesh`).
 
     Raises :class:`workers.mesh.errors.MeshError` for input that cannot be used; the
     message says what is wrong with it.
     """
+    if spec.integrate is not None:  # registered scans in, one point set out
+        from workers.pipeline_scans import run_integration
+
+        return run_integration(input_path, input_format, spec, out_dir, progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     timer = StageTimer()

@@ -43,6 +43,7 @@ from workers import colormaps
 from workers.processing.options import SampleSpec, SmoothSpec
 from workers.saliency import find as find_method
 from workers.saliency import methods
+from workers.segmentation.options import IntegrateSpec
 
 #: Bumped when the pipeline's output for the same spec changes, to invalidate the cache
 #: (2: thumbnails, render SSIM and topology in LOD reports, reordered engine output;
@@ -64,7 +65,7 @@ PIPELINE_VERSION = "10"
 KEY_EXCLUDES = frozenset({"cache", "time_limit_s", "callback"})  # callback: where events go
 #: Fields added after cache keys were first made: the key includes one only when it is
 #: not at its default, so that the keys of existing jobs stay as they were.
-KEY_OMITS_DEFAULT: frozenset[str] = frozenset({"smooth", "sample", "segment"})
+KEY_OMITS_DEFAULT: frozenset[str] = frozenset({"smooth", "sample", "segment", "integrate"})
 
 
 class SpecError(ValueError):
@@ -204,6 +205,15 @@ class JobSpec(BaseModel):
         description="Split the mesh into salient and non-salient regions with the MRF of "
         "002 Sec. 5.2 (segments.npz, segmentation.glb, report.json's segmentation).",
     )
+    integrate: IntegrateSpec | None = Field(
+        default=None,
+        description="Read the upload as two or more registered range scans (several "
+        "files, or one zip of them, in natural order of their names; the first is the "
+        "reference) and integrate them guided by each scan's salient regions (002 Sec. "
+        "5.3): integrated.ply and integrated.glb. The job computes one multi-scale method "
+        "(segment.saliency, else color_by: spectral or lee2005) on every scan and "
+        "segments it with segment's β and τ; no lods, smooth or sample, no thumbnails.",
+    )
     time_limit_s: float | None = Field(
         default=None,
         gt=0,
@@ -265,6 +275,7 @@ class ResolvedSpec(BaseModel):
     smooth: SmoothSpec | None = None
     sample: SampleSpec | None = None
     segment: ResolvedSegment | None = None
+    integrate: IntegrateSpec | None = None
     # Left out of a dump when unset, so a spec without one serialises as it always has.
     callback: CallbackSpec | None = Field(default=None, exclude_if=lambda v: v is None)
 
@@ -438,6 +449,10 @@ def resolve_spec(raw: dict[str, Any] | JobSpec | None) -> ResolvedSpec:
             "color_by", f"{color_by!r} is not one of the requested methods ({', '.join(resolved)})"
         )
     simplifier = _resolve_simplifier(spec, resolved, color_by)
+    if spec.integrate is not None:
+        _check_integrate(spec, resolved, color_by)
+        if spec.segment is None:  # each scan is segmented, with the default β and τ
+            spec = spec.model_copy(update={"segment": SegmentSpec()})
     segment = _resolve_segment(spec, resolved, color_by)
     return ResolvedSpec(
         methods=resolved,
@@ -447,12 +462,33 @@ def resolve_spec(raw: dict[str, Any] | JobSpec | None) -> ResolvedSpec:
         time_limit_s=spec.time_limit_s,
         simplifier=simplifier,
         lods=spec.lods,
-        thumbnail=spec.thumbnail,
+        thumbnail=None if spec.integrate is not None else spec.thumbnail,
         smooth=_resolve_driver("smooth", spec.smooth, resolved, color_by),
         sample=_resolve_driver("sample", spec.sample, resolved, color_by),
         segment=segment,
+        integrate=spec.integrate,
         callback=spec.callback,
     )
+
+
+def _check_integrate(spec: JobSpec, resolved: dict[str, dict[str, Any]], color_by: str) -> None:
+    """An integration job's output is a point set, made from one multi-scale method's
+    segmentation of each scan: refuse what it cannot honour, naming the field."""
+    for name in ("lods", "smooth", "sample"):
+        if getattr(spec, name):
+            raise SpecError(name, f"{name} does not apply to a scan integration job "
+                            "(integrate), whose output is a point set")
+    driver = (spec.segment.saliency if spec.segment is not None else None) or color_by
+    if len(resolved) > 1:
+        raise SpecError("methods", "a scan integration job computes one multi-scale "
+                        f"method on every scan ({driver!r} here); methods lists "
+                        f"{', '.join(resolved)}")
+    if driver in resolved and find_method(driver).compute_scales is None:
+        # (a driver that is not requested is refused by _resolve_segment)
+        scaled = sorted(n for n, m in methods().items() if m.compute_scales is not None)
+        raise SpecError("integrate", f"scan integration segments each scan by a multi-scale "
+                        f"method's per-scale maps, and {driver!r} has none; ask for one of "
+                        f"{', '.join(scaled)} in methods")
 
 
 def _resolve_driver(field: str, option: SmoothSpec | SampleSpec | None,

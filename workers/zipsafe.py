@@ -16,6 +16,8 @@ from workers.formats import MESH_EXTENSIONS
 
 #: Most frame files an archive or a multi-file upload may hold.
 MAX_FRAME_FILES = 2000
+#: Most registered scans one integration job takes (each is segmented, then folded in).
+MAX_SCANS = 64
 #: Largest total uncompressed size of an archive's frame files.
 MAX_UNCOMPRESSED_BYTES = 1 << 30
 #: Largest compression ratio of one member (a "zip bomb" has ratios of 1000+).

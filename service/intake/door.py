@@ -32,7 +32,7 @@ def accept(ctx: Context, got: Received, temp: Path) -> tuple[ResolvedSpec, Part,
                     offload.run)
     try:
         spec = parse_spec(got.fields.get("spec"))
-        f = intake.prepare(got.files)
+        f = intake.prepare(got.files, scans=spec.integrate is not None)
         check_lods(spec, formats.triangle_count(f.path, f.format) if spec.lods else None)
         f.filename = safe_name(f.filename)
         created = not ctx.blobs.upload_path(f.sha256, f.format).exists()

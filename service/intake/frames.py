@@ -77,8 +77,10 @@ def signature(fmt: str, data: bytes) -> tuple[int | None, int | None, str | None
     return None, None, None
 
 
-def check_archive(path: str | os.PathLike[str]) -> int:
-    """Check a zip of frames; return the number of frames.
+def check_archive(path: str | os.PathLike[str], scans: bool = False) -> int:
+    """Check a zip of frames, or with ``scans`` of registered scans (each read on its
+    own: scans share no connectivity; at least two, at most
+    :data:`workers.zipsafe.MAX_SCANS`); return the number of members.
 
     Raises
     ------
@@ -86,7 +88,8 @@ def check_archive(path: str | os.PathLike[str]) -> int:
         ``unsafe_archive``, ``archive_too_large``, ``no_frames``, ``mixed_frames``
         (see :func:`workers.zipsafe.frame_members`), ``malformed_mesh`` (a frame
         that is not its format) or ``frame_mismatch`` (a frame whose vertex count, face
-        count or OBJ face list differs from frame 0's), naming the frame.
+        count or OBJ face list differs from frame 0's), naming the frame;
+        ``too_few_scans`` / ``too_many_scans`` for scans.
     """
     try:
         archive = zipfile.ZipFile(path)
@@ -97,7 +100,10 @@ def check_archive(path: str | os.PathLike[str]) -> int:
             members, _ = zipsafe.frame_members(archive)
         except zipsafe.ArchiveError as exc:
             raise archive_error(exc) from None
+        if scans:
+            _check_scan_count(len(members))
         ref = None
+        what = "scan" if scans else "frame"
         budget = zipsafe.InflateBudget(os.path.getsize(path))
         for k, info in enumerate(members):
             try:
@@ -105,18 +111,29 @@ def check_archive(path: str | os.PathLike[str]) -> int:
             except zipsafe.ArchiveError as exc:
                 raise archive_error(exc) from None
             except (zipfile.BadZipFile, OSError, EOFError) as exc:
-                raise MalformedUpload(f"frame {k} ({info.filename!r}) could not be read from "
+                raise MalformedUpload(f"{what} {k} ({info.filename!r}) could not be read from "
                                       f"the archive: {exc}") from None
             try:
                 fmt = formats.detect_format(info.filename, data[: formats.HEAD_SIZE])
             except IntakeError as exc:
-                raise MalformedUpload(f"frame {k}: {exc.message}") from None
+                raise MalformedUpload(f"{what} {k}: {exc.message}") from None
+            if scans:
+                continue
             sig = signature(fmt, data)
             if ref is None:
                 ref = (info.filename, sig)
                 continue
             _compare(k, info.filename, sig, *ref)
     return len(members)
+
+
+def _check_scan_count(n: int) -> None:
+    if n < 2:
+        raise MalformedUpload(f"scan integration needs two or more registered scans; the "
+                              f"archive holds {n}", "too_few_scans")
+    if n > zipsafe.MAX_SCANS:
+        raise MalformedUpload(f"the upload holds {n} scans; the limit is {zipsafe.MAX_SCANS}",
+                              "too_many_scans")
 
 
 def _compare(k: int, name: str, sig: tuple, ref_name: str, ref: tuple) -> None:

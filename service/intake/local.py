@@ -13,10 +13,12 @@ from service.intake.prepare import Intake, Part, sniff
 _NO_LIMIT = 1 << 62
 
 
-def prepare_files(paths: list[Path], work: Path, fmt: str | None = None) -> Part:
+def prepare_files(paths: list[Path], work: Path, fmt: str | None = None,
+                  scans: bool = False) -> Part:
     """The files of one ``salience run`` → the part the pipeline reads; files it makes
     (unpacked, packed, embedded) go into ``work``, under the names the job's report
-    shows. ``fmt`` overrides the format of a lone file (``--format``)."""
+    shows. ``fmt`` overrides the format of a lone file (``--format``); ``scans``: the
+    files are registered scans (an integration job)."""
 
     def new_file(name: str) -> Path:
         folder = work / str(len(list(work.iterdir())))  # one per file: names may repeat
@@ -32,7 +34,7 @@ def prepare_files(paths: list[Path], work: Path, fmt: str | None = None) -> Part
             sniff(part)
         parts.append(part)
     intake = Intake(new_file, _NO_LIMIT, owns_parts=False)
-    return intake.prepare(parts, folder=paths[0].parent, fmt=fmt)
+    return intake.prepare(parts, folder=paths[0].parent, fmt=fmt, scans=scans)
 
 
 def self_contained_gltf(path: Path, work: Path) -> Path:

@@ -14,6 +14,10 @@ the parts the multipart parser wrote, and ``salience run`` on the files it is gi
 3. a lone zip holding one ``.gltf`` and its files becomes that glTF, embedded;
 4. the result is checked whole (:func:`check_complete`).
 
+A scan integration job (``scans``) takes its parts differently: several files are the
+scans, packed into one stored zip as frames are, a lone zip holds them, and each is
+checked on its own (scans need not share vertices or faces); fewer than two is refused.
+
 Every refusal is an :class:`~service.intake.errors.IntakeError` naming the field
 ``file``. The checks that parse JSON or inflate an archive go through ``run`` (the HTTP
 door passes :func:`service.intake.offload.run`, a helper process off the server's GIL).
@@ -81,12 +85,12 @@ def sniff(part: Part, unpacked: bool = False) -> Part:
     return part
 
 
-def check_complete(path: str | os.PathLike[str], fmt: str) -> None:
-    """The completeness check of a stored input: a zip's frames
-    (:func:`frames.check_archive`), any other file by its format
+def check_complete(path: str | os.PathLike[str], fmt: str, scans: bool = False) -> None:
+    """The completeness check of a stored input: a zip's frames, or its scans with
+    ``scans`` (:func:`frames.check_archive`), any other file by its format
     (:func:`formats.check_complete`)."""
     if fmt == "zip":
-        frames.check_archive(path)
+        frames.check_archive(path, scans=scans)
     else:
         formats.check_complete(path, fmt)
 
@@ -118,14 +122,18 @@ class Intake:
             path.unlink(missing_ok=True)
 
     def prepare(self, parts: list[Part], folder: Path | None = None,
-                fmt: str | None = None) -> Part:
+                fmt: str | None = None, scans: bool = False) -> Part:
         """Steps 1-4 on ``parts`` (in upload order; ``parts`` is updated in place by step
         1); the one part a job stores. ``folder``: where the files a lone ``.gltf``
         names lie (the CLI); ``fmt``: the format of a lone file, overriding the sniffer
-        (``salience run --format``)."""
+        (``salience run --format``); ``scans``: the parts are registered scans."""
         self.gunzip(parts)
         if fmt is not None and len(parts) == 1:
             parts[0].format = fmt
+        if scans:
+            f = self.scans(parts)
+            self.run(check_complete, str(f.path), f.format, True)
+            return f
         if any(p.format == RESOURCE for p in parts):
             f = self.embed_parts(parts)
         elif len(parts) > 1:
@@ -169,6 +177,24 @@ class Intake:
         size, sha = frames.pack_frames([(p.filename, p.path) for p in parts], packed)
         return Part(filename=f"{parts[0].filename} (+{len(parts) - 1} frames)", path=packed,
                     size=size, sha256=sha, format="zip")
+
+    def scans(self, parts: list[Part]) -> Part:
+        """The registered scans of an integration job → one stored zip: several mesh
+        files packed (:meth:`pack`), or a lone zip as it is."""
+        if len(parts) == 1 and parts[0].format == "zip":
+            return parts[0]
+        odd = next((p for p in parts if p.format in (RESOURCE, "zip")), None)
+        if odd is not None:
+            raise IntakeError(422, "invalid_request", f"{odd.filename!r}: a scan integration "
+                              "job takes two or more mesh files, or one zip of them; glTF "
+                              "scans must be self-contained", FILE_FIELD)
+        if len(parts) < 2:
+            raise IntakeError(422, "too_few_scans", "scan integration needs two or more "
+                              f"registered scans; the upload holds one ({parts[0].filename!r})",
+                              FILE_FIELD)
+        packed = self.pack(parts)
+        packed.filename = f"{parts[0].filename} (+{len(parts) - 1} scans)"
+        return packed
 
     def embed_parts(self, parts: list[Part]) -> Part:
         """A .gltf uploaded with the buffers and images it names → one self-contained

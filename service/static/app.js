@@ -208,6 +208,12 @@ function buildSpec() {
     if (box.checked) methods[box.dataset.method] = state.methodForms[box.dataset.method].changed();
   }
   const spec = { methods, colormap: $("#colormap").value || undefined };
+  if ($("#integrate-enabled").checked) {
+    // Scan integration computes the segmenting map only and makes a point set.
+    const method = $("#segment-method").value;
+    return { methods: { [method]: methods[method] || {} }, colormap: spec.colormap,
+      segment: { saliency: method }, integrate: {} };
+  }
   if (!$("#lod-panel").hidden && $("#lod-enabled").checked) {
     spec.lods = $("#lod-ratios").value.split(/[\s,]+/).filter(Boolean)
       .map((t) => (Number.isFinite(Number(t)) ? Number(t) : t));
@@ -349,13 +355,15 @@ async function showResult(job) {
   if (!v) return;
   const byName = Object.fromEntries(job.artifacts.map((a) => [a.name, a.url]));
   // The smoothed mesh, when the job made one, is the last level after the LODs.
-  const urls = [byName["saliency.glb"], ...lods.map((_, i) => byName[`lod${i + 1}.glb`]),
+  // A scan integration job has one model, its integrated point set.
+  const urls = [byName["saliency.glb"] || byName["integrated.glb"],
+    ...lods.map((_, i) => byName[`lod${i + 1}.glb`]),
     ...(byName["smoothed.glb"] ? [byName["smoothed.glb"]] : [])];
   let attributes;
   try {
     attributes = await v.instance.load(urls, authHeaders());
   } catch (exc) {
-    showError({ code: "viewer_error", message: `could not show saliency.glb: ${exc.message}` });
+    showError({ code: "viewer_error", message: `could not show the model: ${exc.message}` });
     return;
   }
   $("#viewer-empty").hidden = true;

@@ -1,6 +1,6 @@
-// The 3D view: the saliency GLB and its LODs, recoloured on the client from the float
-// saliency attributes, with one shared camera so that levels can be compared in place
-// or side by side.
+// The 3D view: the saliency GLB and its LODs (or an integration job's point set),
+// recoloured on the client from the float saliency attributes, with one shared camera so
+// that levels can be compared in place or side by side.
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { PLYLoader } from "three/addons/loaders/PLYLoader.js";
@@ -18,6 +18,9 @@ export function attributeFor(method) {
 
 // sRGB in [0, 1] to linear RGB (IEC 61966-2-1): three.js treats vertex colours as
 // linear, as glTF's COLOR_0 is, and encodes to sRGB on output.
+// What the view colours: meshes, and the points of integrated.glb.
+const drawn = (o) => o.isMesh || o.isPoints;
+
 const toLinear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
 
 /** A colour map's 256 sRGB entries (from /v1/colormaps) as a flat linear table. */
@@ -50,6 +53,7 @@ export class Viewer {
     this.scene.add(this.camera);
     // One material for every level: plain, so that input textures do not hide the map.
     this.material = new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide });
+    this.pointMaterial = new THREE.PointsMaterial({ vertexColors: true, size: 2, sizeAttenuation: false });
 
     this.controls = new OrbitControls(this.camera, this.renderer.domElement);
     this.controls.addEventListener("change", () => this.render()); // render on demand
@@ -81,11 +85,11 @@ export class Viewer {
       level.root = gltf.scene;
       level.root.visible = false;
       level.root.traverse((o) => {
-        if (!o.isMesh) return;
-        o.material = this.material;
+        if (!drawn(o)) return;
+        o.material = o.isPoints ? this.pointMaterial : this.material;
         // Keep the server's COLOR_0 aside: check() compares the client's colours to it.
         o.userData.serverColor = o.geometry.getAttribute("color");
-        if (!o.geometry.getAttribute("normal")) o.geometry.computeVertexNormals();
+        if (o.isMesh && !o.geometry.getAttribute("normal")) o.geometry.computeVertexNormals();
       });
       // Every level sits where level 0 does (frame() moved it to the origin).
       if (this.offset) level.root.position.copy(this.offset);
@@ -123,7 +127,7 @@ export class Viewer {
   methods() {
     const names = new Set();
     this.levels[0].root?.traverse((o) => {
-      if (!o.isMesh) return;
+      if (!drawn(o)) return;
       for (const name of Object.keys(o.geometry.attributes)) {
         if (name.startsWith(PREFIX)) names.add(name);
       }
@@ -140,7 +144,7 @@ export class Viewer {
     const p = new THREE.Vector3();
     root.updateWorldMatrix(false, true);
     root.traverse((o) => {
-      if (!o.isMesh) return;
+      if (!drawn(o)) return;
       const position = o.geometry.getAttribute("position");
       for (let i = 0; i < position.count; i++) {
         radius = Math.max(radius, p.fromBufferAttribute(position, i).applyMatrix4(o.matrixWorld).distanceTo(centre));
@@ -175,7 +179,7 @@ export class Viewer {
     const { attribute, table } = this.view;
     if (!attribute || !table) return;
     root.traverse((o) => {
-      if (!o.isMesh) return;
+      if (!drawn(o)) return;
       const values = o.geometry.getAttribute(attribute);
       const n = o.geometry.getAttribute("position").count;
       const colours = new Float32Array(n * 3).fill(0.5); // grey where a method is absent
@@ -228,7 +232,7 @@ export class Viewer {
   check() {
     let worst = 0;
     this.levels[0].root.traverse((o) => {
-      if (!o.isMesh || !o.userData.serverColor) return;
+      if (!drawn(o) || !o.userData.serverColor) return;
       const mine = o.geometry.getAttribute("color");
       const theirs = o.userData.serverColor;
       for (let i = 0; i < mine.count; i++) {

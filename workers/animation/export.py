@@ -21,40 +21,13 @@ import numpy as np
 from workers import colormaps
 from workers.geometry import vertex_normals
 from workers.mesh.export import _atomic_write, saliency_attribute_name
+from workers.mesh.gltf_buffers import (
+    ARRAY_BUFFER,
+    ELEMENT_ARRAY_BUFFER,
+    UNSIGNED_INT,
+    BufferBuilder,
+)
 from workers.mesh.gltf_container import write_glb
-
-_FLOAT, _UINT = 5126, 5125
-_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
-
-
-class _Builder:
-    def __init__(self) -> None:
-        self.blob = bytearray()
-        self.views: list[dict[str, Any]] = []
-        self.accessors: list[dict[str, Any]] = []
-
-    def add(self, array: np.ndarray, kind: str, target: int | None = None,
-            bounds: bool = False) -> int:
-        data = np.ascontiguousarray(array)
-        self.blob += b"\0" * (-len(self.blob) % 4)
-        view: dict[str, Any] = {"buffer": 0, "byteOffset": len(self.blob),
-                                "byteLength": data.nbytes}
-        if target is not None:
-            view["target"] = target
-        self.blob += data.tobytes()
-        self.views.append(view)
-        acc: dict[str, Any] = {
-            "bufferView": len(self.views) - 1,
-            "componentType": _UINT if data.dtype == np.uint32 else _FLOAT,
-            "count": int(len(data)),
-            "type": kind,
-        }
-        if bounds:
-            flat = data.reshape(len(data), -1)
-            acc["min"] = [float(x) for x in flat.min(axis=0)]
-            acc["max"] = [float(x) for x in flat.max(axis=0)]
-        self.accessors.append(acc)
-        return len(self.accessors) - 1
 
 
 def _unit_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -110,18 +83,18 @@ def export_animation_glb(
         raise ValueError(f"aggregate saliency must be {n} finite values")
     if faces.size == 0 or faces.min() < 0 or faces.max() >= n:
         raise ValueError("faces reference vertices that do not exist")
-    b = _Builder()
+    b = BufferBuilder()
     base = frames[0].astype(np.float32)
     attributes = {
-        "POSITION": b.add(base, "VEC3", _ARRAY_BUFFER, bounds=True),
+        "POSITION": b.add(base, "VEC3", ARRAY_BUFFER, bounds=True),
         "NORMAL": b.add(_unit_normals(frames[0], faces).astype(np.float32), "VEC3",
-                        _ARRAY_BUFFER),
+                        ARRAY_BUFFER),
         "COLOR_0": b.add(colormaps.apply_linear(colormap, values).astype(np.float32), "VEC3",
-                         _ARRAY_BUFFER),
+                         ARRAY_BUFFER),
         saliency_attribute_name(method): b.add(values.astype(np.float32), "SCALAR",
-                                               _ARRAY_BUFFER),
+                                               ARRAY_BUFFER),
     }
-    indices = b.add(faces.astype(np.uint32).reshape(-1), "SCALAR", _ELEMENT_ARRAY_BUFFER)
+    indices = b.add(faces.astype(np.uint32).reshape(-1), "SCALAR", ELEMENT_ARRAY_BUFFER)
     primitive: dict[str, Any] = {"attributes": attributes, "indices": indices, "mode": 4,
                                  "material": 0}
     mesh: dict[str, Any] = {"name": "animation", "primitives": [primitive]}
@@ -140,7 +113,7 @@ def export_animation_glb(
             # float32 delta of float64 positions: base32 + delta32 reproduces frame k to
             # float32 rounding of the coordinates.
             delta = (frames[k] - base.astype(np.float64)).astype(np.float32)
-            targets.append({"POSITION": b.add(delta, "VEC3", _ARRAY_BUFFER, bounds=True)})
+            targets.append({"POSITION": b.add(delta, "VEC3", ARRAY_BUFFER, bounds=True)})
         primitive["targets"] = targets
         mesh["weights"] = [0.0] * (n_frames - 1)
         names = list(target_names) if target_names is not None else [
@@ -160,12 +133,10 @@ def export_animation_glb(
             "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"}],
             "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
         }]
-    gltf["accessors"] = b.accessors
-    gltf["bufferViews"] = b.views
-    gltf["buffers"] = [{"byteLength": len(b.blob)}]
+    binary = b.finish(gltf)
     if extras is not None:
         gltf["extras"] = {"salience": dict(extras)}
-    _atomic_write(path, write_glb(gltf, bytes(b.blob)))
+    _atomic_write(path, write_glb(gltf, binary))
 
 
 def read_animation_glb(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -183,7 +154,7 @@ def read_animation_glb(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     def get(i: int) -> np.ndarray:
         acc = gltf["accessors"][i]
         view = gltf["bufferViews"][acc["bufferView"]]
-        dtype = np.uint32 if acc["componentType"] == _UINT else np.float32
+        dtype = np.uint32 if acc["componentType"] == UNSIGNED_INT else np.float32
         width = comps[acc["type"]]
         a = np.frombuffer(blob, dtype=dtype, count=acc["count"] * width,
                           offset=view["byteOffset"])

@@ -9,16 +9,13 @@ their vertex positions only.
 from __future__ import annotations
 
 import os
-import tempfile
-import zipfile
-import zlib
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from workers import zipsafe
+from workers.mesh.archive import MeshArchive
 from workers.mesh.errors import MeshError
 from workers.mesh.gltf_container import read_glb
 from workers.mesh.load import LoadedMesh, load_mesh
@@ -116,54 +113,18 @@ def mesh_colours(mesh: trimesh.Trimesh) -> np.ndarray | None:
     return None
 
 
-def _load_bytes(data: bytes, fmt: str) -> LoadedMesh:
-    fd, tmp = tempfile.mkstemp(suffix=f".{fmt}")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        return load_mesh(tmp, fmt)
-    finally:
-        os.unlink(tmp)
-
-
-#: What the standard library raises for a damaged archive or member: a bad header or CRC
-#: (BadZipFile), a corrupt deflate stream (zlib.error), a cut-off one (EOFError), a
-#: compression method it lacks (NotImplementedError), a bad seek (OSError, ValueError).
-_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError,
-               NotImplementedError, ValueError)
-
-
 def load_frames_zip(path: str | os.PathLike[str], max_frames: int = 600) -> Animation:
     """Frames from a zip of mesh files, ordered by natural sort of their names."""
-    try:
-        archive = zipfile.ZipFile(path)
-    except _ZIP_ERRORS as exc:
-        raise MeshError("unparseable_mesh", f"could not read the zip archive: {exc}") from exc
-    with archive:
-        try:
-            members, notes = zipsafe.frame_members(archive)
-        except zipsafe.ArchiveError as exc:
-            raise MeshError(exc.code, exc.message) from None
+    with MeshArchive(path, "frame") as archive:
+        members, notes = archive.members, list(archive.notes)
         if len(members) > max_frames:
             notes.append(f"the archive has {len(members)} frames; only the first {max_frames} "
                          "(max_frames) were used")
-            members = members[:max_frames]
-        fmt = PurePosixPath(members[0].filename).suffix.lower().lstrip(".")
-        names = [m.filename for m in members]
+            members = archive.members = members[:max_frames]
+        names = archive.names
         base: LoadedMesh | None = None
         frames = None
-        for k, info in enumerate(members):
-            try:
-                data = zipsafe.read_member(archive, info)
-            except zipsafe.ArchiveError as exc:
-                raise MeshError(exc.code, exc.message) from None
-            except _ZIP_ERRORS as exc:
-                raise MeshError("unparseable_mesh",
-                                f"could not read frame {k} ({info.filename!r}): {exc}") from exc
-            try:
-                loaded = _load_bytes(data, fmt)
-            except MeshError as exc:
-                raise MeshError(exc.code, f"frame {k} ({info.filename!r}): {exc.message}") from None
+        for k, loaded in enumerate(archive):
             if base is None:
                 base = loaded
                 n = len(loaded.input.vertices)
@@ -175,7 +136,7 @@ def load_frames_zip(path: str | os.PathLike[str], max_frames: int = 600) -> Anim
                     )
                 frames = np.empty((len(members), n, 3))
             else:
-                check_frame(k, info.filename, loaded.input, base.input, names[0])
+                check_frame(k, names[k], loaded.input, base.input, names[0])
             frames[k] = loaded.input.vertices
     assert base is not None and frames is not None
     return Animation(base=base.input, frames=frames, names=names,

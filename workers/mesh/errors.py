@@ -26,6 +26,8 @@ CODES: dict[str, str] = {
     "mixed_frames": "a frame archive mixes mesh formats",
     "animation_too_large": "frames × vertices exceeds the animation size limit",
     "bad_interest_points": "interest / salient point ids are out of range, or none is visible",
+    "scan_integration": "registered scans that cannot be integrated: fewer than two, or a "
+    "scan that overlaps none of the scans before it",
     "lod_too_large": "a level of detail asks for as many faces as the level above it, or more",
     "attention_model": "visual_attention's SVM model is missing, unreadable or not configured",
     "saliency_model": "learned saliency's model file is missing, unreadable or for other "

@@ -161,6 +161,62 @@ def export_segmentation_glb(
     _atomic_write(path, write_glb(gltf, binary))
 
 
+def export_points_glb(
+    points: np.ndarray,
+    normals: np.ndarray,
+    saliency: Mapping[str, np.ndarray],
+    colour_by: str,
+    colormap: str,
+    path: str | os.PathLike[str],
+    *,
+    flags: Mapping[str, np.ndarray] | None = None,
+    extras: Mapping[str, Any] | None = None,
+) -> None:
+    """Write a point set as GLB: one primitive of mode POINTS (glTF 2.0 sec. 3.7.2.1)
+    with POSITION, NORMAL (unit), ``COLOR_0`` (FLOAT VEC3 linear RGB, ``colour_by``'s
+    map through ``colormap``), ``_SALIENCY_<METHOD>`` per map and one FLOAT SCALAR
+    attribute per entry of ``flags`` (0 / 1, e.g. ``_SALIENT``); ``extras`` go to
+    ``extras.salience`` on the root."""
+    from workers.mesh.gltf_buffers import ARRAY_BUFFER, BufferBuilder
+
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if pts.shape != (n, 3) or n == 0 or not np.isfinite(pts).all():
+        raise ValueError(f"points must be a non-empty finite (n, 3) array, got {pts.shape}")
+    if colour_by not in saliency:
+        raise ValueError(f"colour_by {colour_by!r} is not one of {sorted(saliency)}")
+    colormaps.lut(colormap)
+    unit = np.array(normals, dtype=np.float64).reshape(n, 3)
+    length = np.linalg.norm(unit, axis=1)
+    bad = ~np.isfinite(length) | (length < 1e-12)
+    unit[bad] = (0.0, 0.0, 1.0)
+    unit[~bad] /= length[~bad, None]
+    values = {name: _checked_values(name, v, n) for name, v in saliency.items()}
+    b = BufferBuilder()
+    attributes = {
+        "POSITION": b.add(pts.astype(np.float32), "VEC3", ARRAY_BUFFER, bounds=True),
+        "NORMAL": b.add(unit.astype(np.float32), "VEC3", ARRAY_BUFFER),
+        "COLOR_0": b.add(colormaps.apply_linear(colormap, values[colour_by]).astype(np.float32),
+                         "VEC3", ARRAY_BUFFER),
+    }
+    for name, v in values.items():
+        attributes[saliency_attribute_name(name)] = b.add(v, "SCALAR", ARRAY_BUFFER)
+    for name, flag in (flags or {}).items():
+        attributes[name] = b.add(np.asarray(flag, dtype=np.float32).reshape(n), "SCALAR",
+                                 ARRAY_BUFFER)
+    gltf: dict[str, Any] = {
+        "asset": {"version": "2.0", "generator": "salience"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "name": "points"}],
+        "meshes": [{"name": "points", "primitives": [{"attributes": attributes, "mode": 0}]}],
+    }
+    binary = b.finish(gltf)
+    if extras is not None:
+        gltf["extras"] = {"salience": dict(extras)}
+    _atomic_write(path, write_glb(gltf, binary))
+
+
 def export_npz(saliency: Mapping[str, np.ndarray], path: str | os.PathLike[str]) -> None:
     """Write every method's saliency as float32 arrays in one NPZ.
 

@@ -50,31 +50,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
 
 from workers.geometry.curvature import vertex_normals
 from workers.geometry.measures import mean_edge_length
 from workers.mesh.export import export_points_ply, xyz_columns
+from workers.segmentation.options import IntegrateSpec as Params
 
 
 class IntegrationError(ValueError):
     """Scans that cannot be integrated (fewer than two, no overlap); says why."""
-
-
-class Params(BaseModel):
-    """Parameters of the saliency-guided scan integration (002 Sec. 5.3)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    overlap: float = Field(default=3.0, gt=0.0, le=100.0,
-                           description="Overlap threshold on the closest-point distance, "
-                           "in mean edge lengths R (Sec. 5.3.1 gives none).")
-    sphere: float = Field(default=1.5, gt=0.0, le=100.0,
-                          description="Radius r of the averaging sphere in mean edge "
-                          "lengths (Sec. 5.3.1: r = 1.5 R).")
-    icp_iterations: int = Field(default=50, ge=0, le=1000,
-                                description="At most this many ICP steps (Sec. 5.3.2).")
 
 
 @dataclass(frozen=True)
@@ -151,8 +136,10 @@ def icp(src: NDArray[np.float64], dst: NDArray[np.float64], max_distance: float,
 
 
 def integrate_pair(a: PointSet, b: PointSet, resolution: float,
-                   params: Params | None = None) -> PointSet:
+                   params: Params | None = None, stats: dict | None = None) -> PointSet:
     """Integrate point set ``a`` (P₁) with ``b`` (P₂); see the module docstring.
+    ``stats``, where given, receives the overlap's size on each side (``overlap``) and
+    of its salient part (``salient_overlap``).
 
     Raises
     ------
@@ -170,6 +157,10 @@ def integrate_pair(a: PointSet, b: PointSet, resolution: float,
             f"the scans do not overlap: no point lies within {threshold:.4g} "
             f"({p.overlap} mean edge lengths) of the other scan")
     parts = [a.take(~over_a), b.take(~over_b)]  # S₁, S₂: kept as they are
+    if stats is not None:
+        stats["overlap"] = [int(over_a.sum()), int(over_b.sum())]
+        stats["salient_overlap"] = [int((over_a & a.salient).sum()),
+                                    int((over_b & b.salient).sum())]
 
     # 5.3.1, non-salient overlap: shift along normals, sphere averaging.
     na, nb = over_a & ~a.salient, over_b & ~b.salient
@@ -232,8 +223,10 @@ def integrate_pair(a: PointSet, b: PointSet, resolution: float,
     return _concat(*parts)
 
 
-def integrate(scans: list[Scan], params: Params | None = None) -> PointSet:
-    """Integrate two or more registered scans in order (002 Sec. 5.3).
+def integrate(scans: list[Scan], params: Params | None = None,
+              stats: list[dict] | None = None) -> PointSet:
+    """Integrate two or more registered scans in order (002 Sec. 5.3). ``stats``, where
+    given, receives one entry per scan folded in (:func:`integrate_pair`'s).
 
     Raises
     ------
@@ -246,7 +239,10 @@ def integrate(scans: list[Scan], params: Params | None = None) -> PointSet:
     merged = PointSet.of_scan(scans[0])
     for k, scan in enumerate(scans[1:], start=2):
         try:
-            merged = integrate_pair(merged, PointSet.of_scan(scan), resolution, params)
+            step: dict = {}
+            merged = integrate_pair(merged, PointSet.of_scan(scan), resolution, params, step)
+            if stats is not None:
+                stats.append({"scan": k, **step})
         except IntegrationError as exc:
             raise IntegrationError(f"scan {k}: {exc}") from None
     return merged
@@ -278,59 +274,3 @@ def write_ply(points: PointSet, path) -> None:
     export_points_ply({**xyz_columns(points.points, points.normals),
                        "saliency": (points.saliency, "<f4"), "salient": (points.salient, "u1")},
                       path)
-
-
-def integrate_files(paths: list, formats: list[str], out_dir, method: str = "spectral",
-                    segment_params: dict | None = None, params: Params | None = None) -> dict:
-    """Integrate registered scan files end to end (002 Sec. 5.3): load and weld each
-    scan, compute ``method``'s multi-scale saliency and its MRF segmentation
-    (:mod:`workers.segmentation.mrf`), integrate in order, write ``integrated.ply``
-    (:func:`write_ply`) and ``report.json`` into ``out_dir``; returns the report.
-
-    Raises
-    ------
-    IntegrationError
-        Fewer than two scans, a method without per-scale maps, or scans that do not
-        overlap.
-    workers.mesh.errors.MeshError
-        A scan that cannot be read or has no surface.
-    """
-    import json
-    import time
-    from pathlib import Path
-
-    from workers.mesh.load import load_mesh
-    from workers.mesh.repair import prepare_surface
-    from workers.saliency import methods
-    from workers.segmentation import mrf
-
-    if len(paths) < 2:
-        raise IntegrationError(f"scan integration needs two or more scans, got {len(paths)}")
-    entry = methods().get(method)
-    if entry is None or entry.compute_scales is None:
-        known = sorted(n for n, m in methods().items() if m.compute_scales is not None)
-        raise IntegrationError(f"{method!r} has no per-scale maps to segment the scans "
-                               f"with; multi-scale methods: {', '.join(known)}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
-    scans, per_scan = [], []
-    start = time.perf_counter()
-    for path, fmt in zip(paths, formats, strict=True):
-        surface = prepare_surface(load_mesh(path, fmt).input).mesh
-        result = entry.compute_scales(surface, entry.params())
-        v, f = np.asarray(surface.vertices), np.asarray(surface.faces)
-        seg = mrf.segment(v, f, result.scales, mrf.Params(**(segment_params or {})))
-        scans.append(Scan(v, f, seg.salient, np.asarray(result.values)))
-        per_scan.append({"input": Path(path).name, "vertices": int(len(v)),
-                         "salient_share": float(seg.salient.mean())})
-    timings["saliency_and_segmentation"] = time.perf_counter() - start
-    start = time.perf_counter()
-    merged = integrate(scans, params)
-    timings["integration"] = time.perf_counter() - start
-    write_ply(merged, out / "integrated.ply")
-    report = {"method": method, "scans": per_scan, "points": int(len(merged.points)),
-              "salient_points": int(merged.salient.sum()),
-              "params": (params or Params()).model_dump(), "timings_s": timings}
-    (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
-    return report

@@ -1,0 +1,158 @@
+"""A scan integration job (``spec.integrate``), start to finish: load the registered
+scans → validate/repair each → its multi-scale saliency and MRF segmentation (002
+Sec. 5.2) → saliency-guided integration (002 Sec. 5.3) → ``integrated.ply``,
+``integrated.glb`` and ``report.json``.
+
+The input is one zip of mesh files (the door packs a multi-file upload into one, as it
+does frames; :mod:`service.intake.prepare`), in natural order of their names: the first
+scan is the reference frame of the result. Every scan runs through the same repair as a
+mesh job (:func:`workers.mesh.repair.prepare_surface`) and the same per-scale maps as a
+``segment`` job (the method's ``compute_scales``, :func:`workers.segmentation.mrf.segment`
+with the job's β and τ). The integrated points carry that method's saliency, averaged
+as the points are (:mod:`workers.segmentation.scans`).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from workers.mesh.errors import MeshError
+from workers.progress import Progress, null_progress, scaled
+from workers.saliency import get as get_method
+from workers.spec import PIPELINE_VERSION, ResolvedSpec
+
+ARTIFACTS = ("integrated.ply", "integrated.glb", "report.json")
+
+# Share of the progress bar: the scans' saliency and segmentation take the rest.
+_INTEGRATE, _EXPORT = 0.15, 0.05
+
+
+def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpec,
+                    out_dir: str | Path, progress: Progress = null_progress):
+    """Integrate the registered scans of ``input_path`` (a zip) and write the artifacts.
+
+    Artifacts: ``integrated.ply`` (binary PLY points: x y z, nx ny nz, ``saliency``,
+    ``salient`` 0 / 1), ``integrated.glb`` (the same points as a POINTS primitive,
+    ``COLOR_0`` the saliency through the job's colour map, ``_SALIENCY_<METHOD>`` and
+    ``_SALIENT``) and ``report.json`` (per scan: sizes, salient share and regions; per
+    integration step: the overlap's size; the timings).
+
+    Raises :class:`workers.mesh.errors.MeshError`: a scan that cannot be used (its
+    message names the scan), fewer than two scans, or a scan that overlaps none of the
+    points integrated before it (``scan_integration``).
+    """
+    from workers.mesh.archive import MeshArchive
+    from workers.mesh.export import export_points_glb
+    from workers.mesh.repair import prepare_surface
+    from workers.pipeline import PipelineResult
+    from workers.segmentation import mrf
+    from workers.segmentation import scans as integration
+    from workers.segmentation.regions import region_statistics
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if input_format != "zip":
+        raise MeshError("scan_integration", "scan integration needs two or more registered "
+                        "scans (several files, or one zip of them); the input is one mesh")
+    name = spec.segment.saliency
+    method = get_method(name)
+    seconds: dict[str, float] = defaultdict(float)
+
+    def timed(stage, fn, *args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            seconds[stage] += time.perf_counter() - t0
+
+    progress(0.0, "load")
+    scans, per_scan = [], []
+    with MeshArchive(input_path, "scan") as archive:
+        names, notes = archive.names, list(archive.notes)
+        if len(names) < 2:
+            raise MeshError("scan_integration", "scan integration needs two or more "
+                            f"registered scans; the archive holds {len(names)}")
+        share = (1.0 - _INTEGRATE - _EXPORT) / len(names)
+        for k in range(len(names)):
+            lo = k * share
+            progress(lo, f"scan {k + 1}/{len(names)}")
+            loaded = timed("load", archive.load, k)
+            try:
+                surface = timed("repair", prepare_surface, loaded.input)
+            except MeshError as exc:
+                raise MeshError(exc.code, f"scan {k} ({names[k]!r}): {exc.message}") from None
+            mesh = surface.mesh
+            sub = scaled(progress, lo, lo + 0.8 * share, prefix=f"scan {k + 1}: {name}: ")
+            result = timed(name, method.compute_scales, mesh, spec.params(name), sub)
+            v = np.asarray(mesh.vertices, dtype=np.float64)
+            f = np.asarray(mesh.faces, dtype=np.int64)
+            values = np.clip(np.asarray(result.values, dtype=np.float64), 0.0, 1.0)
+            scales = np.asarray(result.scales, dtype=np.float64)
+            if values.shape != (len(v),) or not np.isfinite(values).all() or \
+                    scales.ndim != 2 or scales.shape[1] != len(v):
+                raise RuntimeError(f"method {name} returned maps of shapes {values.shape} / "
+                                   f"{scales.shape} (or non-finite) for {len(v)} vertices")
+            progress(lo + 0.8 * share, f"scan {k + 1}/{len(names)}: segmentation")
+            seg = timed("segmentation", mrf.segment, v, f, scales,
+                        mrf.Params(beta=spec.segment.beta, level=spec.segment.level))
+            regions = region_statistics(seg.salient, values, v, f, max_listed=0)
+            scans.append(integration.Scan(v, f, seg.salient, values))
+            per_scan.append({
+                "name": names[k],
+                "input_vertices": int(len(loaded.input.vertices)),
+                "input_faces": int(len(loaded.input.faces)),
+                "surface_vertices": int(len(v)),
+                "surface_faces": int(len(f)),
+                "salient_share": float(seg.salient.mean()),
+                "salient_regions": regions["count"],
+                "salient_area_share": regions["area_share"],
+                **({"load_notes": loaded.notes} if loaded.notes else {}),
+            })
+    progress(1.0 - _INTEGRATE - _EXPORT, "integration")
+    steps: list[dict] = []
+    try:
+        merged = timed("integration", integration.integrate, scans, spec.integrate, steps)
+    except integration.IntegrationError as exc:
+        raise MeshError("scan_integration", str(exc)) from None
+    progress(1.0 - _EXPORT, "export")
+    t0 = time.perf_counter()
+    integration.write_ply(merged, out / "integrated.ply")
+    export_points_glb(merged.points, merged.normals, {name: merged.saliency}, name,
+                      spec.colormap, out / "integrated.glb",
+                      flags={"_SALIENT": merged.salient},
+                      extras={"integration": {"saliency": name, "scans": names}})
+    seconds["export"] += time.perf_counter() - t0
+    timings = {stage: round(s, 6) for stage, s in seconds.items()}
+    values = merged.saliency
+    stats = {
+        "scans": per_scan,
+        "points": int(len(merged.points)),
+        "salient_points": int(merged.salient.sum()),
+        "bbox_diagonal": float(np.linalg.norm(np.ptp(merged.points, axis=0))),
+        "load_notes": notes,
+    }
+    report = {
+        "pipeline_version": PIPELINE_VERSION,
+        "input": {"path": Path(input_path).name, "format": input_format, "scans": names},
+        "spec": spec.model_dump(mode="json", exclude={"callback"}),
+        "stats": stats,
+        "saliency": {name: {"min": float(values.min()), "max": float(values.max()),
+                            "mean": float(values.mean()),
+                            "p95": float(np.percentile(values, 95)),
+                            "reference": method.reference}},
+        "integration": {"saliency": name, "params": spec.integrate.model_dump(),
+                        "segment": spec.segment.model_dump(), "steps": steps},
+        "lods": [],
+        "thumbnail": None,
+        "timings_s": timings,
+        "host": {"python": platform.python_version(), "numpy": np.__version__},
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+    progress(1.0, "done")
+    return PipelineResult(stats=stats, timings=timings, artifacts=list(ARTIFACTS))

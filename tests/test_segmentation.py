@@ -115,3 +115,31 @@ def test_unreferenced_vertices_are_unlabelled_and_statistics_add_up():
     assert stats["count"] == region_count(seg.salient, mesh.faces) >= 1
     assert sum(r["area_share"] for r in stats["regions"]) == pytest.approx(stats["area_share"])
     assert 0 < stats["area_share"] < 1
+
+
+def test_neighbour_pairs_are_the_ball_and_the_edges_each_once():
+    mesh = _noisy_bump()
+    v, f = mesh.vertices, mesh.faces
+    radius = 1.4 * float(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).mean())
+    pairs = mrf.neighbour_pairs(v, f, radius)
+    got = {tuple(p) for p in pairs.tolist()}
+    assert len(got) == len(pairs) and all(i < j for i, j in got)
+    d = np.linalg.norm(v[:, None] - v[None], axis=2)
+    ball = {(i, j) for i, j in zip(*np.nonzero(np.triu(d <= radius, 1)), strict=True)}
+    edges = {tuple(sorted(e)) for face in f.tolist() for e in
+             ((face[0], face[1]), (face[1], face[2]), (face[2], face[0]))}
+    assert ball - edges and edges - ball  # the radius neither covers nor misses the rings
+    assert got == ball | edges
+
+
+def test_expansion_stops_short_of_full_convergence_within_its_gain(monkeypatch):
+    """The cycles stop once one gains less than CYCLE_GAIN; running them to no
+    improvement at all lowers the energy by less than that again."""
+    mesh = _noisy_bump(0.01)
+    r = spectral.compute_scales(mesh, spectral.Params())
+    quick = mrf.segment(mesh.vertices, mesh.faces, r.scales, mrf.Params(max_cycles=100))
+    monkeypatch.setattr(mrf, "CYCLE_GAIN", 0.0)
+    full = mrf.segment(mesh.vertices, mesh.faces, r.scales, mrf.Params(max_cycles=100))
+    assert full.energy <= quick.energy <= full.energy * (1 + 2 * mrf.CYCLE_GAIN + 1e-4)
+    assert quick.cycles <= full.cycles
+    assert (quick.salient != full.salient).mean() < 0.01

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workers import zipsafe
 from workers.mesh.errors import MeshError
 from workers.progress import Progress, null_progress, scaled
 from workers.saliency import get as get_method
@@ -75,9 +76,10 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
     scans, per_scan = [], []
     with MeshArchive(input_path, "scan") as archive:
         names, notes = archive.names, list(archive.notes)
-        if len(names) < 2:
-            raise MeshError("scan_integration", "scan integration needs two or more "
-                            f"registered scans; the archive holds {len(names)}")
+        if not 2 <= len(names) <= zipsafe.MAX_SCANS:
+            raise MeshError("scan_integration", "scan integration needs two to "
+                            f"{zipsafe.MAX_SCANS} registered scans; the archive holds "
+                            f"{len(names)}")
         share = (1.0 - _INTEGRATE - _EXPORT) / len(names)
         for k in range(len(names)):
             lo = k * share

@@ -147,7 +147,8 @@ def _compare(k: int, name: str, sig: tuple, ref_name: str, ref: tuple) -> None:
     if what:
         raise MalformedUpload(
             f"frame {k} ({name!r}; frames count from 0) {what}: every frame of an animation "
-            "must have the same vertices and faces", "frame_mismatch")
+            "must have the same vertices and faces (to integrate registered scans instead, "
+            "set integrate in the spec)", "frame_mismatch")
 
 
 def pack_frames(files: list[tuple[str, Path]], target: Path) -> tuple[int, str]:

@@ -67,6 +67,8 @@ NEIGHBOURHOOD = 2.5 * 0.002
 
 # An expansion move is kept only if it lowers the energy by more than this fraction.
 _RELATIVE_GAIN = 1e-9
+# The cycles stop once a whole cycle lowers the energy by less than this fraction of it.
+CYCLE_GAIN = 1e-4
 
 
 class Params(BaseModel):
@@ -127,17 +129,19 @@ class Segmentation:
 
 def neighbour_pairs(vertices: NDArray[np.float64], faces: NDArray[np.int64],
                     radius: float) -> NDArray[np.int64]:
-    """Unordered pairs (i < j) closer than ``radius``, together with the mesh edges."""
+    """Unordered pairs (i < j) closer than ``radius``, together with the mesh edges:
+    the ball's pairs, then the edges longer than the radius (the others are among the
+    ball's pairs already), each pair once."""
     n = len(vertices)
-    chunks = [unique_edges(faces)]
-    if radius > 0 and n > 1:
-        # N(v, d) is an open ball (as in workers.geometry.neighbourhoods.radius_pairs);
-        # scipy's query_pairs keeps distance <= d, the boundary is measure-zero.
-        chunks.append(cKDTree(vertices).query_pairs(radius, output_type="ndarray"))
-    pairs = np.sort(np.concatenate(chunks).astype(np.int64), axis=1)
-    keys = np.unique(pairs[:, 0] * n + pairs[:, 1])
-    pairs = np.stack([keys // n, keys % n], axis=1)
-    return pairs[pairs[:, 0] != pairs[:, 1]]
+    edges = np.sort(unique_edges(faces).astype(np.int64), axis=1)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    if not (radius > 0 and n > 1):
+        return edges
+    # N(v, d) is an open ball (as in workers.geometry.neighbourhoods.radius_pairs);
+    # scipy's query_pairs keeps distance <= d, the boundary is measure-zero.
+    ball = cKDTree(vertices).query_pairs(radius, output_type="ndarray").astype(np.int64)
+    length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    return np.concatenate([ball, edges[length > radius]])
 
 
 def observation_costs(scale_maps: NDArray[np.float64], level: float) -> NDArray[np.float64]:
@@ -160,8 +164,11 @@ def alpha_expansion(unary: NDArray[np.float64], pairs: NDArray[np.int64],
     Each move (one label α) is a binary problem x_p ∈ {keep, take α} whose pairwise
     terms are submodular for the Potts metric; it is represented as an s–t graph
     (Kolmogorov & Zabih 2004) and cut by PyMaxflow. A move is accepted if it lowers
-    the energy; a cycle visits every label once. Returns the labels, the energy and
-    the number of cycles run.
+    the energy; a cycle visits every label once, and the cycles stop when one lowers
+    the energy by less than :data:`CYCLE_GAIN` of it (Boykov et al. run them to no
+    improvement at all; the last cycles move a few hundred labels of 10⁵ and the energy
+    by under 10⁻⁴, ``benchmarks/results/segmentation.md``). Returns the labels, the
+    energy and the number of cycles run.
     """
     n, n_labels = unary.shape
     i, j = pairs[:, 0], pairs[:, 1]
@@ -178,6 +185,7 @@ def alpha_expansion(unary: NDArray[np.float64], pairs: NDArray[np.int64],
     cycles = 0
     for cycles in range(1, max_cycles + 1):  # noqa: B007 (the count is returned)
         improved = False
+        before = best
         for alpha in candidates:
             fp, fq = labels[i], labels[j]
             a = weights * (fp != fq)  # E(keep, keep)
@@ -198,7 +206,7 @@ def alpha_expansion(unary: NDArray[np.float64], pairs: NDArray[np.int64],
             e = energy(proposal)
             if e < best - _RELATIVE_GAIN * max(abs(best), 1.0):
                 labels, best, improved = proposal, e, True
-        if not improved:
+        if not improved or before - best < CYCLE_GAIN * max(abs(before), 1.0):
             break
     return labels, best, cycles
 

@@ -80,7 +80,9 @@ def run_pipeline(
     if spec.integrate is not None:  # registered scans in, one point set out
         from workers.pipeline_scans import run_integration
 
-        return run_integration(input_path, input_format, spec, out_dir, progress)
+        stats, timings, artifacts = run_integration(input_path, input_format, spec, out_dir,
+                                                    progress)
+        return PipelineResult(stats=stats, timings=timings, artifacts=artifacts)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     timer = StageTimer()

@@ -35,8 +35,10 @@ _INTEGRATE, _EXPORT = 0.15, 0.05
 
 
 def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpec,
-                    out_dir: str | Path, progress: Progress = null_progress):
-    """Integrate the registered scans of ``input_path`` (a zip) and write the artifacts.
+                    out_dir: str | Path, progress: Progress = null_progress
+                    ) -> tuple[dict, dict[str, float], list[str]]:
+    """Integrate the registered scans of ``input_path`` (a zip) and write the artifacts;
+    returns the job's stats, stage timings and artifact names.
 
     Artifacts: ``integrated.ply`` (binary PLY points: x y z, nx ny nz, ``saliency``,
     ``salient`` 0 / 1), ``integrated.glb`` (the same points as a POINTS primitive,
@@ -51,7 +53,6 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
     from workers.mesh.archive import MeshArchive
     from workers.mesh.export import export_points_glb
     from workers.mesh.repair import prepare_surface
-    from workers.pipeline import PipelineResult
     from workers.segmentation import mrf
     from workers.segmentation import scans as integration
     from workers.segmentation.regions import region_statistics
@@ -157,4 +158,4 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
     }
     (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
     progress(1.0, "done")
-    return PipelineResult(stats=stats, timings=timings, artifacts=list(ARTIFACTS))
+    return stats, timings, list(ARTIFACTS)

@@ -511,3 +511,30 @@ def test_salient_regions_toggle_shows_the_segmentation(page, server, mesh_obj, t
     assert_shows_model(regions, bg)
     assert mean_diff(saliency, regions) > 1, "the regions view draws the saliency map"
     assert_same_origin(page, server.base)
+
+
+def test_registered_scans_integrate_into_a_point_set_that_is_shown(page, server, tmp_path):
+    """The "registered scans" box sends spec.integrate with the segmenting method only;
+    the viewer draws integrated.glb's points coloured by the map (002 Sec. 5.3)."""
+    from tests.test_scan_integration import _scan
+
+    top, _ = _scan(4, (0, 0, 0), lambda c: c[:, 2] > -0.3, bump=True)
+    bottom, _ = _scan(4, (17, 29, 41), lambda c: c[:, 2] < 0.3, bump=True)
+    open_demo(page, server.base)
+    page.check("#segment-enabled")
+    page.select_option("#segment-method", "spectral")
+    page.check("#integrate-enabled")
+    job = upload(page, {"top.ply": top.export(file_type="ply"),
+                        "bottom.ply": bottom.export(file_type="ply")})
+    assert job["spec"]["integrate"] and list(job["spec"]["methods"]) == ["spectral"]
+    assert {a["name"] for a in job["artifacts"]} == {"integrated.ply", "integrated.glb",
+                                                     "report.json"}
+    wait_view(page, "spectral heat 0 single")
+    assert page.inner_text("#lod-label").startswith("integrated · ")
+    worst = page.evaluate("window.salience.viewer.then(v => v.instance.check())")
+    assert worst < 1e-3, f"the points' colours differ from integrated.glb's COLOR_0 by {worst}"
+    img = shot(page, tmp_path, "12-integrated-scans.png")
+    bg = background(page)
+    drawn = np.abs(img - bg).max(axis=2) > 4
+    assert 0.02 < drawn.mean() < 0.9, "no points drawn (or a filled surface)"
+    assert_same_origin(page, server.base)

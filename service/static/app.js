@@ -434,10 +434,14 @@ function showLodTable(job, lods) {
 // Labels and the highlighted table row follow whatever the viewer shows.
 function showLevel(view) {
   const lods = state.job?.stats?.lods || [];
-  const faces = (i) => (i === 0 || i > lods.length ? state.job.stats.surface_faces
+  const s = state.job.stats;
+  const faces = (i) => (i === 0 || i > lods.length ? s.surface_faces
     : lods[i - 1].faces).toLocaleString("en");
   const name = (i) => (i === 0 ? "original" : i > lods.length ? "smoothed" : `LOD ${i}`);
-  $("#lod-label").textContent = `${name(view.level)} · ${faces(view.level)} faces`;
+  // A scan integration job shows points, not faces.
+  $("#lod-label").textContent = s.surface_faces === undefined
+    ? `integrated · ${(s.points ?? 0).toLocaleString("en")} points`
+    : `${name(view.level)} · ${faces(view.level)} faces`;
   const side = view.compare && view.level > 0;
   $("#label-left").textContent = side ? `${name(0)} · ${faces(0)} faces` : "";
   $("#label-right").textContent = side ? `${name(view.level)} · ${faces(view.level)} faces` : "";

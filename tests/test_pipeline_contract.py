@@ -88,28 +88,47 @@ def test_a_method_breaking_the_contract_fails_the_job(tmp_path, monkeypatch, kin
         run_pipeline(path, "ply" if kind == "static" else "zip", spec, tmp_path / "out")
 
 
-def test_a_broken_method_on_an_animation_is_a_failed_job_with_a_code(tmp_path, monkeypatch):
+def _run_job(tmp_path, spec):
+    """``spec`` on a two-frame upload through execute_job, as a worker runs it; the job
+    record after."""
     import uuid
 
     from workers.config import load_settings
     from workers.context import make_context
     from workers.runner import execute_job
 
-    monkeypatch.setitem(saliency.REGISTRY, "broken", _broken(lambda n: np.full(n, np.nan)))
     ctx = make_context(load_settings(tmp_path / "data"))
     path = tmp_path / "in.zip"
     path.write_bytes(_two_frames(trimesh.creation.icosphere(subdivisions=2)))
-    spec = resolve_spec({"methods": ["broken"], "thumbnail": None})
     job_id = uuid.uuid4().hex
     ctx.store.create({"id": job_id, "owner": None, "spec": spec.model_dump(mode="json"),
                       "input_name": "in.zip", "input_format": "zip", "input_sha256": "0" * 64,
                       "input_size": path.stat().st_size, "input_path": str(path),
                       "cache_key": spec.cache_key("0" * 64, "zip")})
     execute_job(job_id, ctx)  # the pipeline runs in a forked child, as in a worker
-    job = ctx.store.get(job_id)
+    return ctx.store.get(job_id)
+
+
+def test_a_broken_method_on_an_animation_is_a_failed_job_with_a_code(tmp_path, monkeypatch):
+    monkeypatch.setitem(saliency.REGISTRY, "broken", _broken(lambda n: np.full(n, np.nan)))
+    job = _run_job(tmp_path, resolve_spec({"methods": ["broken"], "thumbnail": None}))
     assert job["status"] == "failed"
     assert job["error_code"] == "internal_error"
     assert "method broken returned non-finite saliency values" in job["error_message"]
+
+
+def test_an_unexpected_error_fails_the_job_without_internals(tmp_path, monkeypatch, capfd):
+    secret = str(tmp_path / "private" / "model.bin")
+
+    def crash(n):
+        raise FileNotFoundError(2, "No such file or directory", secret)
+
+    monkeypatch.setitem(saliency.REGISTRY, "broken", _broken(crash))
+    job = _run_job(tmp_path, resolve_spec({"methods": ["broken"], "thumbnail": None}))
+    assert job["status"] == "failed" and job["error_code"] == "internal_error"
+    assert "FileNotFoundError" in job["error_message"]
+    assert secret not in job["error_message"] and "private" not in job["error_message"]
+    assert secret in capfd.readouterr().err  # the worker's log keeps the traceback
 
 
 def red_patch_sphere() -> trimesh.Trimesh:

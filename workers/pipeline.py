@@ -29,7 +29,7 @@ from workers.mesh.load import load_mesh
 from workers.mesh.repair import prepare_surface
 from workers.pipeline_lods import build_animated_lods, build_lods
 from workers.progress import Progress, StageTimer, null_progress, scaled
-from workers.saliency import Method, SaliencyResult
+from workers.saliency import ContractError, Method, SaliencyResult
 from workers.saliency import get as get_method
 from workers.spec import PIPELINE_VERSION, ResolvedSpec
 
@@ -305,7 +305,7 @@ def write_segmentation(base, surface, result: SaliencyResult, spec: ResolvedSpec
     f = np.asarray(surface.mesh.faces, dtype=np.int64)
     scales = np.asarray(result.scales, dtype=np.float64)
     if scales.ndim != 2 or scales.shape[1] != len(v) or not np.all(np.isfinite(scales)):
-        raise RuntimeError(f"method {chosen.saliency} returned per-scale maps of shape "
+        raise ContractError(f"method {chosen.saliency} returned per-scale maps of shape "
                            f"{scales.shape} (or non-finite), expected (scales, {len(v)})")
     seg = mrf.segment(v, f, scales,
                       mrf.Params(beta=chosen.beta, level=chosen.level))
@@ -328,16 +328,16 @@ def _checked_values(name: str, result: SaliencyResult, n: int) -> np.ndarray:
     breaks them has a bug, so the job fails as an internal error."""
     values = np.asarray(result.values, dtype=np.float64)
     if values.shape != (n,):
-        raise RuntimeError(f"method {name} returned shape {values.shape}, expected ({n},)")
+        raise ContractError(f"method {name} returned shape {values.shape}, expected ({n},)")
     if not np.all(np.isfinite(values)):
-        raise RuntimeError(f"method {name} returned non-finite saliency values")
+        raise ContractError(f"method {name} returned non-finite saliency values")
     if result.per_frame is not None:
         frames = np.asarray(result.per_frame)
         if frames.ndim != 2 or frames.shape[1] != n:
-            raise RuntimeError(f"method {name} returned per-frame maps of shape "
+            raise ContractError(f"method {name} returned per-frame maps of shape "
                                f"{frames.shape}, expected (frames, {n})")
         if not np.all(np.isfinite(frames)):
-            raise RuntimeError(f"method {name} returned non-finite per-frame saliency values")
+            raise ContractError(f"method {name} returned non-finite per-frame saliency values")
     return values
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from workers import zipsafe
 from workers.mesh.errors import MeshError
 from workers.progress import Progress, null_progress, scaled
+from workers.saliency import ContractError
 from workers.saliency import get as get_method
 from workers.spec import PIPELINE_VERSION, ResolvedSpec
 
@@ -99,7 +100,7 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
             scales = np.asarray(result.scales, dtype=np.float64)
             if values.shape != (len(v),) or not np.isfinite(values).all() or \
                     scales.ndim != 2 or scales.shape[1] != len(v):
-                raise RuntimeError(f"method {name} returned maps of shapes {values.shape} / "
+                raise ContractError(f"method {name} returned maps of shapes {values.shape} / "
                                    f"{scales.shape} (or non-finite) for {len(v)} vertices")
             progress(lo + 0.8 * share, f"scan {k + 1}/{len(names)}: segmentation")
             seg = timed("segmentation", mrf.segment, v, f, scales,

@@ -37,6 +37,7 @@ def _child(conn, input_path: str, input_format: str, spec: ResolvedSpec, out_dir
     """Body of the forked child. Sends ("progress", f, stage) ... then one final message."""
     from workers.mesh.errors import MeshError
     from workers.pipeline import run_pipeline
+    from workers.saliency import ContractError
 
     last = [0.0]
 
@@ -53,9 +54,15 @@ def _child(conn, input_path: str, input_format: str, spec: ResolvedSpec, out_dir
         conn.send(("error", exc.code, exc.message))
     except MemoryError:
         conn.send(("error", "out_of_memory", "the job ran out of memory"))
-    except Exception as exc:
+    except ContractError as exc:  # worded for the caller: which method, what was wrong
         traceback.print_exc()
-        conn.send(("error", "internal_error", f"{type(exc).__name__}: {exc}"))
+        conn.send(("error", "internal_error", str(exc)))
+    except Exception as exc:
+        # A bug: the traceback goes to the worker's log; the caller learns no paths or
+        # internals, only the kind of error and where to look.
+        traceback.print_exc()
+        conn.send(("error", "internal_error", f"an unexpected error ({type(exc).__name__}) "
+                   "occurred while computing the job; the worker's log has the details"))
 
 
 def _fork_child(input_path: str, input_format: str, spec: ResolvedSpec, out_dir: str):

@@ -46,6 +46,12 @@ from workers.progress import Progress
 from workers.registry import Registry
 
 
+class ContractError(RuntimeError):
+    """A method broke the contract of :class:`Method` (a result of the wrong shape,
+    non-finite values): a bug, so the job fails as ``internal_error``, but with this
+    message (it names the method and what was wrong, nothing of the server)."""
+
+
 class SalientPointSet(Protocol):
     """Salient points a method selected (visual_attention's ``SalientPoints``)."""
 

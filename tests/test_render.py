@@ -192,6 +192,19 @@ def test_intersection_counts_cross_every_surface():
     np.testing.assert_array_equal(r.intersection_counts(o[:1], d[:1], max_hits=3), [3])
 
 
+def test_ray_distances_to_the_first_hit_and_none_along_a_zero_direction():
+    import warnings
+
+    r = Renderer(trimesh.creation.box(extents=(2.0, 2.0, 2.0)))
+    o = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 3.0], [0.0, 0.0, 3.0], [0.0, 0.0, 0.0]])
+    d = np.array([[2.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a zero direction is no division by zero
+        dist = r.ray_distances(o, d)
+    np.testing.assert_allclose(dist[:2], [1.0, 2.0], atol=1e-5)
+    assert np.isinf(dist[2]) and np.isinf(dist[3])
+
+
 # ---------------------------------------------------------------- colours
 def test_colourings_give_their_colours_head_on():
     quad = trimesh.Trimesh([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]],

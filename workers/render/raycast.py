@@ -236,13 +236,18 @@ class Renderer:
 
     def ray_distances(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """Distance (world units) from each ray's origin to its first hit, +inf on a
-        miss (thickness / shape-diameter probes from the surface inwards)."""
+        miss or where the direction has no length (thickness / shape-diameter probes
+        from the surface inwards, along normals that may be zero)."""
         c, r = np.asarray(self.frame.centre), self.frame.radius
         o = ((np.asarray(origins, dtype=np.float64) - c) / r).astype(np.float32)
         d = np.asarray(directions, dtype=np.float64)
-        d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
-        out = self._scene.run(np.ascontiguousarray(o), np.ascontiguousarray(d), output=1)
-        hit = out["geomID"] >= 0
+        length = np.linalg.norm(d, axis=1, keepdims=True)
+        aimed = (length[:, 0] > 0) & np.isfinite(length[:, 0])
+        d = np.divide(d, length, out=np.zeros_like(d), where=aimed[:, None])
+        d[~aimed] = (0.0, 0.0, 1.0)  # cast, then counted as a miss
+        out = self._scene.run(np.ascontiguousarray(o), np.ascontiguousarray(d.astype(np.float32)),
+                              output=1)
+        hit = (out["geomID"] >= 0) & aimed
         return np.where(hit, out["tfar"].astype(np.float64) * r, np.inf)
 
     def _candidates(self, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

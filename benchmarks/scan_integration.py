@@ -18,10 +18,13 @@ noise of 0.2 pixel. Methods:
   scan 1, initialised at them, 10 Lloyd iterations; each cluster's centroid is one
   integrated point; non-overlap points kept).
 
-Error: distance of every integrated point to the original mesh's surface (exact
+Errors: distance of every integrated point to the original mesh's surface (exact
 point-to-triangle), in pixels, mean over the points in salient and non-salient
 regions and over all; a point's region is that of its nearest original vertex under
-the MRF segmentation of the original mesh (the same split for every method).
+the MRF segmentation of the original mesh (the same split for every method). And the
+measure of 002 Fig. 25, the integration error of Zhou & Liu 2008: the mean squared
+distance from each integrated point to its closest point of the input range scans
+(both scans' points, as given to the methods), in pixels².
 
 A second table runs the same two scans as the job a user submits: both written as PLY
 and integrated by ``salience run s1.ply s2.ply --integrate -m spectral`` in a fresh
@@ -146,16 +149,18 @@ def run(name: str, rng) -> list[str]:
     # Where ours integrated by ICP (the scans' own salient overlap), every method's
     # points within one pixel of those: the 5.3.2 scheme against the others there.
     icp_tree = cKDTree(ours.points[ours.salient])
+    input_tree = cKDTree(np.concatenate([v1, v2]))
     for method, points, t, extra in (("saliency-guided", ours.points, t_ours, t_seg),
                                      ("plain average", plain.points, t_plain, None),
                                      ("k-means (Zhou & Liu 2008 style)", km, t_km, None)):
         d = distance(points) / px
         region = truth_salient[vertex_tree.query(points, workers=-1)[1]]
         near_icp = icp_tree.query(points, distance_upper_bound=px, workers=-1)[0] < px
+        fig25 = float(np.mean((input_tree.query(points, workers=-1)[0] / px) ** 2))
         rows.append(
             f"| {name} | {len(v1):,} + {len(v2):,} | {method} | {len(points):,} | "
             f"{d[region].mean():.3f} | {d[~region].mean():.3f} | {d.mean():.3f} | "
-            f"{d[near_icp].mean():.3f} | "
+            f"{d[near_icp].mean():.3f} | {fig25:.4f} | "
             f"{t:.2f} | {'' if extra is None else f'{t + extra:.2f}'} | "
             f"{t / t_plain:.1f} |")
         print(rows[-1], flush=True)
@@ -198,12 +203,16 @@ def main() -> None:
              "of the integrated points to the original surface, in pixels (the sampling "
              "resolution); regions from the original mesh's MRF segmentation. \"Where ICP "
              "integrated\": the points within one pixel of those the saliency-guided method "
-             "integrated by local ICP (the scans' own salient overlap, Sec. 5.3.2).", "",
+             "integrated by local ICP (the scans' own salient overlap, Sec. 5.3.2). "
+             "\"Fig. 25 integration error\": the measure the paper's Fig. 25 reports "
+             "(Zhou & Liu 2008): mean squared distance from the integrated points to "
+             "their closest input scan points.", "",
              "| mesh | scan points | method | integrated points | error salient | "
              "error non-salient | error overall | error where ICP integrated | "
+             "Fig. 25 integration error (px²) | "
              "integration (s) | with saliency + segmentation of both scans (s) | "
              "time ÷ plain average |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     jobs = []
     for name in ("bunny", "igea"):
         rows, job = run(name, rng)

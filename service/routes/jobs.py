@@ -60,8 +60,10 @@ def _job_or_404(ctx: Context, job_id: str, owner: str | None) -> dict:
                      "connectivity, ordered by natural sort of their names), or one "
                      ".gltf and the .bin and image files its buffers and images name "
                      "(matched by file name; embedded before the job is stored); a .zip "
-                     "of frames, or of one .gltf and its files. A file named *.gz is "
-                     "unpacked first (e.g. bunny.obj.gz)."},
+                     "of frames, or of one .gltf and its files. With integrate in the "
+                     "spec, several parts (or one .zip) are two or more registered range "
+                     "scans instead, of any sizes. A file named *.gz is unpacked first "
+                     "(e.g. bunny.obj.gz)."},
             "spec": {"type": "string", "description": "JSON job spec (JobSpec schema)",
                      "contentMediaType": "application/json"},
         }}}}}},

@@ -14,8 +14,10 @@ Rows: ``qem`` (fast-simplification), the edge-collapse engine without saliency
 ``lee2005``), ``blended`` and ``preserve`` (their defaults otherwise), each driven by
 ``learned`` — scored LEAVE-ONE-MESH-OUT: the map of each mesh comes from a model
 trained without it (``benchmarks/fidelity.py --cache`` stores them; otherwise they are
-computed here) — and by ``lee2005``. Every number is the mean over the meshes of the
-per-mesh ratio to ``qem`` (so every mesh counts alike), next to the mean raw values.
+computed here) —, by ``lee2005`` and by ``visual_attention`` (its paper defaults; as in a
+job, ``preserve`` driven by it locks the method's own salient points, 000 Sec. 3.7–3.9).
+Every number is the mean over the meshes of the per-mesh ratio to ``qem`` (so every mesh
+counts alike), next to the mean raw values.
 
 Target: the default simplifier driven by the default map keeps the human-salient error
 ≥ 25 % below ``qem`` and ≥ 15 % below the engine without saliency at 5 %, with global
@@ -54,7 +56,8 @@ ROWS = [
     ("qem", "qem", {}, None),
     ("engine, no saliency (blended α=0)", "blended", {"alpha": 0.0}, None),
 ]
-for _map in ("learned", "lee2005"):
+MAPS = ("learned", "lee2005", "visual_attention")
+for _map in MAPS:
     ROWS += [
         (f"saliency_weighted linear · {_map}", "saliency_weighted", {"weighting": "linear"}, _map),
         (f"saliency_weighted lee2005 · {_map}", "saliency_weighted", {"weighting": "lee2005"},
@@ -66,7 +69,8 @@ for _map in ("learned", "lee2005"):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cache", help="fidelity.py --cache folder (learned LOO maps)")
+    ap.add_argument("--cache", help="fidelity.py --cache folder (learned LOO maps; the "
+                    "lee2005 and visual_attention maps are kept there too)")
     ap.add_argument("--meshes", nargs="*")
     ap.add_argument("--write", action="store_true", help="write benchmarks/results/human_lod.md")
     a = ap.parse_args()
@@ -74,7 +78,7 @@ def main() -> None:
     names = [n for n in names if not a.meshes or n in a.meshes]
     held = [""]
     loo = None
-    lee = get_method("lee2005")
+    lee, va = get_method("lee2005"), get_method("visual_attention")
     res: dict[tuple[str, float], list[tuple[float, float]]] = {}
     done: list[str] = []
     for name in names:
@@ -91,14 +95,18 @@ def main() -> None:
                 loo, _ = learned_leave_one_out(held, names, a.cache)
             held[0] = name
             learned = loo(mesh)
-        lee_map = lee.compute(mesh, lee.params(), null_progress).values
-        maps = {"learned": learned, "lee2005": lee_map}
+        lee_map, _ = paper_map(lee, mesh, name, a.cache)
+        va_map, va_points = paper_map(va, mesh, name, a.cache)
+        maps = {"learned": learned, "lee2005": lee_map, "visual_attention": va_map}
+        points = {"visual_attention": va_points}
         diag = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
         for ratio in (0.05, 0.01):
             target = int(len(mesh.faces) * ratio)
             for label, simp, params, m in ROWS:
                 s = get(simp)
                 sal = maps[m] if m else np.zeros(len(mesh.vertices))
+                if s.takes_points and m in points:  # as build_lods passes them
+                    params = {**params, "points": points[m]}
                 lod = s.simplify(mesh, sal, target, s.params(**params), null_progress)
                 out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
                 human = float(SurfaceDistance(out)(hot).mean()) / diag
@@ -107,6 +115,22 @@ def main() -> None:
         print(f"{name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
         done.append(name)
         write_table(res, done, a.write)
+
+
+def paper_map(method, mesh, name: str, cache: str | None):
+    """``method``'s map of ``mesh`` with its paper defaults, and its salient point ids
+    (None if it selects none); kept under ``CACHE/human-lod/`` when a cache is given
+    (delete the folder when the method changes)."""
+    path = Path(cache) / "human-lod" / f"{method.name}-{name}.npz" if cache else None
+    if path is not None and path.is_file():
+        got = np.load(path)
+        return got["values"], ([int(v) for v in got["points"]] if "points" in got else None)
+    r = method.compute(mesh, method.params(), null_progress)
+    points = None if r.salient_points is None else [int(v) for v in r.salient_points.vertices]
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, values=r.values, **({} if points is None else {"points": points}))
+    return r.values, points
 
 
 def write_table(res, done: list[str], write: bool) -> None:
@@ -130,8 +154,8 @@ def write_table(res, done: list[str], write: bool) -> None:
         (ROOT / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
         (ROOT / "benchmarks" / "results" / "human_lod.md").write_text(
             "# Human-salient LOD error\n\nGenerated by `benchmarks/human_lod.py` on "
-            f"{len(done)} eye-tracking meshes ({', '.join(done)}); the machine was shared "
-            "and loaded (errors do not depend on it).\n" + text)
+            f"{len(done)} eye-tracking meshes ({', '.join(done)}); errors do not depend "
+            "on the machine.\n" + text)
 
 
 if __name__ == "__main__":

@@ -57,6 +57,8 @@ ROWS = [
     ("engine, no saliency (blended α=0)", "blended", {"alpha": 0.0}, None),
 ]
 MAPS = ("learned", "lee2005", "visual_attention")
+#: The product default: saliency_weighted (weighting linear) driven by learned.
+DEFAULT_ROW = "saliency_weighted linear · learned"
 for _map in MAPS:
     ROWS += [
         (f"saliency_weighted linear · {_map}", "saliency_weighted", {"weighting": "linear"}, _map),
@@ -148,6 +150,15 @@ def write_table(res, done: list[str], write: bool) -> None:
             lines.append(f"| {label} | {np.mean(r[:, 0] / q[:, 0]):.3f} | "
                          f"{np.mean(r[:, 1] / q[:, 1]):.3f} | {np.mean(r[:, 0] / e[:, 0]):.3f} | "
                          f"{r[:, 0].mean():.2e} | {r[:, 1].mean():.2e} |")
+    lines += ["", "### Target (the default simplifier driven by the default map, 5 %)", ""]
+    default = np.array(res[(DEFAULT_ROW, 0.05)])
+    q, e = np.array(res[("qem", 0.05)]), np.array(res[(ROWS[1][0], 0.05)])
+    for what, value, limit in (
+            ("human-salient / qem", np.mean(default[:, 0] / q[:, 0]), 0.75),
+            ("human-salient / engine α=0", np.mean(default[:, 0] / e[:, 0]), 0.85),
+            ("global / qem", np.mean(default[:, 1] / q[:, 1]), 1.10)):
+        lines.append(f"- `{DEFAULT_ROW}`: {what} {value:.3f} (≤ {limit:.2f}: "
+                     f"{'met' if value <= limit else 'NOT met'})")
     text = "\n".join(lines) + "\n"
     print(text, flush=True)
     if write:

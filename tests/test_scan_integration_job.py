@@ -205,3 +205,16 @@ def test_bad_integration_input_is_refused_or_fails_saying_why(embedded, tmp_path
     assert job["status"] == "failed"
     assert job["error"]["code"] == "scan_integration"
     assert "do not overlap" in job["error"]["message"]
+
+
+def test_scans_of_very_different_sampling_get_a_note(tmp_path):
+    from workers.pipeline import run_pipeline
+
+    fine, _ = _scan(4, (0, 0, 0), lambda c: c[:, 2] > -0.3)
+    coarse, _ = _scan(2, (17, 29, 41), lambda c: c[:, 2] < 0.3)
+    path = _zip(tmp_path, {"a.ply": fine.export(file_type="ply"),
+                           "b.ply": coarse.export(file_type="ply")})
+    result = run_pipeline(path, "zip", resolve_spec(SPEC), tmp_path / "out")
+    edges = [s["mean_edge_length"] for s in result.stats["scans"]]
+    assert edges[1] > 3 * edges[0]
+    assert any("mean edge lengths range" in n for n in result.stats["load_notes"])

@@ -33,6 +33,8 @@ ARTIFACTS = ("integrated.ply", "integrated.glb", "report.json")
 
 # Share of the progress bar: the scans' saliency and segmentation take the rest.
 _INTEGRATE, _EXPORT = 0.15, 0.05
+# Scans whose mean edge lengths differ by more than this factor get a note in the report.
+_SAMPLING_SPREAD = 2.0
 
 
 def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpec,
@@ -51,6 +53,7 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
     message names the scan), fewer than two scans, or a scan that overlaps none of the
     points integrated before it (``scan_integration``).
     """
+    from workers.geometry.measures import mean_edge_length
     from workers.mesh.archive import MeshArchive
     from workers.mesh.export import export_points_glb
     from workers.mesh.repair import prepare_surface
@@ -109,6 +112,7 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
             scans.append(integration.Scan(v, f, seg.salient, values))
             per_scan.append({
                 "name": names[k],
+                "mean_edge_length": float(mean_edge_length(v, f)),
                 "input_vertices": int(len(loaded.input.vertices)),
                 "input_faces": int(len(loaded.input.faces)),
                 "surface_vertices": int(len(v)),
@@ -118,6 +122,12 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
                 "salient_area_share": regions["area_share"],
                 **({"load_notes": loaded.notes} if loaded.notes else {}),
             })
+    edges = [s["mean_edge_length"] for s in per_scan]
+    if max(edges) > _SAMPLING_SPREAD * min(edges):
+        notes.append(f"the scans' mean edge lengths range from {min(edges):.4g} to "
+                     f"{max(edges):.4g}: the integration uses their mean as the one sampling "
+                     "resolution R (002 Sec. 5.3), so the overlap and the averaging spheres "
+                     "are too wide for the finer scans and too narrow for the coarser")
     progress(1.0 - _INTEGRATE - _EXPORT, "integration")
     steps: list[dict] = []
     try:

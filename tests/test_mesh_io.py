@@ -445,6 +445,37 @@ def test_bad_normals_become_unit(tmp_path):
     assert_valid_glb(tmp_path / "n.glb")
 
 
+def _awkward_mesh() -> trimesh.Trimesh:
+    """A jittered sphere plus a sliver, a zero-area face, a repeated-corner face and an
+    unreferenced vertex: every branch of the normal computation."""
+    rng = np.random.default_rng(7)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    v = sphere.vertices * rng.uniform(0.8, 1.2, (len(sphere.vertices), 1))
+    n = len(v)
+    v = np.vstack([v, [[0.0, 0.0, 1.0 + 1e-12]], [[1.0, 1e-13, 0.0]], [[9.0, 9.0, 9.0]]])
+    f = np.vstack([sphere.faces, [[0, 1, n]], [[0, 0, 1]], [[2, 3, 3]], [[0, n + 1, 1]]])
+    return trimesh.Trimesh(v, f, process=False)
+
+
+@pytest.mark.parametrize("mesh", [ICO, _awkward_mesh(), textured_sphere()],
+                         ids=["ico", "awkward", "uv_sphere"])
+def test_angle_weighted_normals_are_trimeshs(mesh):
+    """The export's one-pass normals are trimesh's vertex_normals, bit for bit."""
+    from workers.mesh.normals import angle_weighted_normals
+
+    fresh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    ours = angle_weighted_normals(mesh.vertices, mesh.faces)
+    assert np.array_equal(ours, np.asarray(fresh.vertex_normals))
+
+
+def test_export_keeps_the_files_own_normals(tmp_path):
+    """Normals the input file carried are written as they are, not recomputed."""
+    own = np.tile([0.0, 0.6, 0.8], (len(ICO.vertices), 1))
+    mesh = trimesh.Trimesh(ICO.vertices, ICO.faces, vertex_normals=own, process=False)
+    export_saliency_glb(mesh, {"a": np.zeros(len(own))}, "a", "heat", tmp_path / "own.glb")
+    np.testing.assert_allclose(read_back(tmp_path / "own.glb").vertex_normals, own, atol=1e-6)
+
+
 def test_export_extras_and_atomic_write(tmp_path):
     path = tmp_path / "e.glb"
     export_saliency_glb(ICO, fake_saliency(ICO), "song2014", "heat", path, extras={"v": 1})

@@ -28,6 +28,7 @@ import trimesh
 
 from workers import colormaps
 from workers.mesh.gltf_container import read_glb, write_glb
+from workers.mesh.normals import angle_weighted_normals
 
 # trimesh writes every ``mesh.vertex_attributes`` entry as a custom attribute
 # named after its key, but writes its own COLOR_0 only as normalised
@@ -92,7 +93,7 @@ def export_saliency_glb(
     Any vertex or face colours the input had are replaced by the saliency
     colours, and other custom vertex attributes of the input are not written.
     Normals are always written (trimesh omits them unless asked): the input's
-    own normals where the file had them, otherwise trimesh's area-weighted
+    own normals where the file had them, otherwise trimesh's angle-weighted
     vertex normals. Vertices without a usable normal (unreferenced, or only in
     zero-area faces) get +Z so that every NORMAL is unit length, which glTF
     requires.
@@ -226,8 +227,15 @@ def _checked_values(name: str, values: np.ndarray, n: int) -> np.ndarray:
 
 
 def _export_copy(input_mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """A mesh sharing the input's geometry and material but none of its colours."""
-    normals = np.array(input_mesh.vertex_normals, dtype=np.float64)
+    """A mesh sharing the input's geometry and material but none of its colours, with
+    the input's own normals (trimesh keeps a file's in its cache) or else trimesh's
+    angle-weighted ones (:func:`workers.mesh.normals.angle_weighted_normals`, the
+    same values without trimesh's passes)."""
+    input_mesh._cache.verify()  # as trimesh's cached properties do before reading
+    own = input_mesh._cache.cache.get("vertex_normals")
+    normals = np.array(
+        own if own is not None
+        else angle_weighted_normals(input_mesh.vertices, input_mesh.faces), dtype=np.float64)
     length = np.linalg.norm(normals, axis=1)
     bad = ~np.isfinite(length) | (length < 1e-12)
     normals[bad] = (0.0, 0.0, 1.0)

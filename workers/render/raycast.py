@@ -67,13 +67,14 @@ class Hits:
 
 
 @nb.njit(cache=True, nogil=True)
-def _depth_test(normalised, normals, used, seen, depth, axes, s, width, height, radius, slack):
-    """Mark in ``seen`` the used vertices that face the camera (``axes[:, 2]``) and
-    project inside the image no deeper than ``depth`` at their pixel plus ``slack``
-    (see :meth:`Renderer.visible_vertices`)."""
+def _depth_test(normalised, normals, ids, seen, depth, axes, s, width, height, radius, slack):
+    """Mark in ``seen`` the vertices ``ids`` (used ones) that face the camera
+    (``axes[:, 2]``) and project inside the image no deeper than ``depth`` at their
+    pixel plus ``slack`` (see :meth:`Renderer.visible_vertices`)."""
     cx, cy = width / 2.0 - 0.5, height / 2.0 - 0.5
-    for i in range(normalised.shape[0]):
-        if seen[i] or not used[i]:
+    for j in range(ids.shape[0]):
+        i = ids[j]
+        if seen[i]:
             continue
         px, py, pz = normalised[i, 0], normalised[i, 1], normalised[i, 2]
         x = px * axes[0, 0] + py * axes[1, 0] + pz * axes[2, 0]
@@ -132,6 +133,7 @@ class Renderer:
         self._face_normals: np.ndarray | None = None
         self._used = np.zeros(len(vertices), dtype=bool)
         self._used[faces.ravel()] = True
+        self._used_ids = np.flatnonzero(self._used)
         # Bounds of the used vertices (normalised) for culling rays that must miss.
         used = normalised[self._used].astype(np.float64)
         lo, hi = used.min(axis=0), used.max(axis=0)
@@ -363,8 +365,8 @@ class Renderer:
         smaller than a pixel, which no pixel centre hits, still count when nothing
         hides them). A vertex falling on a background pixel counts only through its
         faces: at the silhouette the depth image says nothing. Vertices no face
-        uses are never visible. ``tested`` (bool per vertex, a subset of the used
-        vertices) restricts the depth test to those vertices.
+        uses are never visible. ``tested`` (sorted ids of used vertices) restricts
+        the depth test to those vertices: the test's one pass then visits only them.
         """
         seen = np.zeros(len(self.vertices), dtype=bool)
         seen[self.faces[hits.face[hits.mask]].ravel()] = True
@@ -376,7 +378,7 @@ class Renderer:
             # fused): the same test as the array expression it replaces, without
             # its million-row temporaries per view.
             _depth_test(self._normalised, self.vertex_normals,
-                        self._used if tested is None else tested, seen,
+                        self._used_ids if tested is None else tested, seen,
                         np.ascontiguousarray(hits.depth), axes, float(cam.pixel_size_normalised),
                         cam.width, cam.height, float(self.frame.radius),
                         2.0 * float(cam.pixel_size))

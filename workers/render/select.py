@@ -106,12 +106,15 @@ def view_saliency(
     views = np.asarray(viewpoints, dtype=np.float64).reshape(-1, 2)
     by_vertex, by_pixel = np.empty(len(views)), np.empty(len(views))
 
-    tested = None if vertices is None else renderer._used & vertices
-    counted = s if vertices is None else np.where(vertices, s, 0.0)
+    # With ``vertices``, only the used ones among them are tested and counted: the
+    # depth test and the sum then visit the subset alone, not every vertex.
+    tested = None if vertices is None else np.flatnonzero(renderer._used & vertices)
+    counted = s if vertices is None else s[tested]
 
     def score(i: int) -> None:
         hits = renderer.cast(renderer.camera(views[i, 0], views[i, 1], w, h))
-        by_vertex[i] = counted[renderer.visible_vertices(hits, tested=tested)].sum()
+        seen = renderer.visible_vertices(hits, tested=tested)
+        by_vertex[i] = counted[seen if tested is None else seen[tested]].sum()
         m = hits.mask
         corners = s[renderer.faces[hits.face[m]]]
         by_pixel[i] = np.einsum("kj,kj->", hits.barycentric[m].astype(np.float64), corners)

@@ -94,6 +94,25 @@ def _depth_test(normalised, normals, ids, seen, depth, axes, s, width, height, r
             seen[i] = True
 
 
+@nb.njit(cache=True, nogil=True)
+def _corner_normal_sums(vertices, faces, out):
+    """``out[k, v]``: the sum, in face order, of ``(b − a) × (c − a)`` over the faces
+    whose corner ``k`` is ``v`` (one pass; the three corner sums are added after,
+    corner 0 first, as one ``bincount`` per corner would)."""
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                      vertices[b, 2] - vertices[a, 2])
+        wx, wy, wz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                      vertices[c, 2] - vertices[a, 2])
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        for k in range(3):
+            v = faces[f, k]
+            out[k, v, 0] += nx
+            out[k, v, 1] += ny
+            out[k, v, 2] += nz
+
+
 class Renderer:
     """The BVH of one mesh, built once and reused for every view.
 
@@ -395,11 +414,10 @@ class Renderer:
         return self._face_normals
 
     def _normal_sums(self) -> np.ndarray:
-        tri = self.vertices[self.faces]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 · area
-        nv = len(self.vertices)
-        return np.stack([sum(np.bincount(self.faces[:, k], n[:, d], minlength=nv)
-                             for k in range(3)) for d in range(3)], axis=1)
+        """Per vertex, the sum of its faces' cross products (length 2 · area)."""
+        per_corner = np.zeros((3, len(self.vertices), 3))
+        _corner_normal_sums(self.vertices, self.faces, per_corner)
+        return per_corner[0] + per_corner[1] + per_corner[2]
 
     @property
     def vertex_normals(self) -> np.ndarray:

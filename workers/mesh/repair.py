@@ -13,10 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numba as nb
 import numpy as np
 import trimesh
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from workers.geometry.measures import face_areas
@@ -237,17 +236,14 @@ def _duplicate_rows(rows: np.ndarray) -> np.ndarray:
 
 
 def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
-    """Components and edge statistics of a triangle list."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    code = np.sort(edges[:, 0] * n_vertices + edges[:, 1])
+    """Components and edge statistics of a triangle list: components of the vertex
+    graph (a vertex no face uses is one of its own), edges of one face (boundary)
+    and of three or more (non-manifold)."""
+    code, n_components = _edge_codes_and_components(
+        np.ascontiguousarray(faces, dtype=np.int64), int(n_vertices))
+    code.sort()
     starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
     counts = np.diff(np.r_[starts, len(code)])
-    unique_edges = np.stack([code[starts] // n_vertices, code[starts] % n_vertices], axis=1)
-    graph = coo_matrix(
-        (np.ones(len(unique_edges)), (unique_edges[:, 0], unique_edges[:, 1])),
-        shape=(n_vertices, n_vertices),
-    )
-    n_components, _ = connected_components(graph, directed=False)
     boundary = int((counts == 1).sum())
     non_manifold = int((counts > 2).sum())
     return {
@@ -256,3 +252,27 @@ def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
         "non_manifold_edges": non_manifold,
         "is_watertight": bool(boundary == 0 and non_manifold == 0),
     }
+
+
+@nb.njit(cache=True, nogil=True)
+def _edge_codes_and_components(faces, n):
+    """Each face corner's edge to the next corner as ``min · n + max``, and the number
+    of connected components of the vertex graph (union–find with path halving)."""
+    m = faces.shape[0]
+    code = np.empty(3 * m, dtype=np.int64)
+    parent = np.arange(n)
+    components = n
+    for f in range(m):
+        for k in range(3):
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            code[3 * f + k] = min(a, b) * n + max(a, b)
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+                components -= 1
+    return code, components

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -55,21 +56,28 @@ def face_areas(vertices: ArrayLike, faces: ArrayLike) -> np.ndarray:
 
     Notes
     -----
-    The cross product is written out per component on (m,) columns instead of
-    ``np.cross`` on a gathered (m, 3, 3) array, which dominated area-uniform sampling
-    of large meshes.
+    One numba pass over the faces (no gathered corner arrays); each area is the same
+    float64 expression, evaluated in the same order, as the column-wise numpy form
+    ``0.5 · sqrt(cx² + cy² + cz²)``, so the values are bit-identical to it.
     """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    if len(f) == 0:
-        return np.zeros(0)
-    a = v[f[:, 0]]
-    e1 = v[f[:, 1]] - a
-    e2 = v[f[:, 2]] - a
-    cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-    cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-    cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+    v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
+    out = np.empty(len(f))
+    if len(f):
+        _face_areas(v, f, out)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _face_areas(v, f, out):
+    for i in range(f.shape[0]):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        e1x, e1y, e1z = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        e2x, e2y, e2z = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        cx = e1y * e2z - e1z * e2y
+        cy = e1z * e2x - e1x * e2z
+        cz = e1x * e2y - e1y * e2x
+        out[i] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
 
 
 def mean_edge_length(vertices: ArrayLike, faces: ArrayLike) -> float:

@@ -313,6 +313,36 @@ def test_depth_test_counts_vertices_of_subpixel_faces():
     assert both[mesh.vertices[:, 2] < -0.1].sum() == 0  # and never the far side
 
 
+def test_depth_test_on_a_vertex_subset_sees_the_same_vertices():
+    """``tested`` ids: the pass visits only them, and marks them as the full test does."""
+    mesh = sphere(4)
+    r = Renderer(mesh)
+    hits = r.cast(r.camera(30, 10, 32, 32))
+    ids = np.flatnonzero(np.random.default_rng(0).random(len(mesh.vertices)) < 0.3)
+    full, part = r.visible_vertices(hits), r.visible_vertices(hits, tested=ids)
+    assert np.array_equal(part[ids], full[ids])
+    by_faces = r.visible_vertices(hits, depth_test=False)
+    others = np.setdiff1d(np.arange(len(mesh.vertices)), ids)
+    assert np.array_equal(part[others], by_faces[others])  # the rest: by their faces only
+
+
+def test_smooth_normals_area_weighted_and_shared_across_seams():
+    from workers.geometry import vertex_normals
+    from workers.mesh.repair import prepare_surface
+
+    mesh = bumpy_sphere(3)
+    welded = prepare_surface(mesh).mesh
+    reference = vertex_normals(welded.vertices, welded.faces)
+    got = Renderer(welded).vertex_normals
+    np.testing.assert_allclose(got, reference, atol=1e-6)
+    assert np.array_equal(Renderer(welded, welded=True).vertex_normals, got)
+    # Split every face's corners apart (as an STL is): copies at one position share it.
+    split = trimesh.Trimesh(welded.vertices[welded.faces].reshape(-1, 3),
+                            np.arange(3 * len(welded.faces)).reshape(-1, 3), process=False)
+    np.testing.assert_allclose(Renderer(split).vertex_normals,
+                               reference[welded.faces.ravel()], atol=1e-6)
+
+
 # ---------------------------------------------------------------- image error
 def test_ssim_error_is_zero_for_identical_meshes_and_grows_with_simplification():
     mesh = sphere(4)

@@ -202,7 +202,7 @@ def run_pipeline(
             artifacts += [f"lod{i}_animation.glb" for i in range(1, len(lod_reports) + 1)]
         else:
             lod_reports = build_lods(base, surface, on_surface, spec, out, timer,
-                                     lods_progress, salient, renderer=shared.get("y"))
+                                     lods_progress, salient, renderer=lambda: shared.get("y"))
             artifacts += [f"lod{i}.glb" for i in range(1, len(lod_reports) + 1)] + ["lods.glb"]
         stats["lods"] = lod_reports
 
@@ -417,7 +417,7 @@ class _SharedRenderer:
         if self.renderer is None:
             from workers.render import Renderer
 
-            self.renderer = Renderer(self.surface.mesh)
+            self.renderer = Renderer(self.surface.mesh, welded=True)
         if self.renderer.up == up:
             return self.renderer
         import copy

@@ -7,7 +7,9 @@ of an animation with one face list (``lod<N>_animation.glb``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
@@ -18,6 +20,9 @@ from workers.mesh.export import export_saliency_glb
 from workers.mesh.lods import combine_lods
 from workers.progress import Progress, StageTimer, scaled
 from workers.spec import LodTooLarge, ResolvedSpec
+
+if TYPE_CHECKING:
+    from workers.render import Renderer
 
 #: At most this many frames (evenly spaced) are measured for each LOD's error report.
 ERROR_FRAMES = 12
@@ -42,12 +47,13 @@ def build_lods(
     timer: StageTimer,
     progress: Progress,
     salient: dict | None = None,
-    renderer=None,
+    renderer: Callable[[], Renderer | None] | None = None,
 ) -> list[dict]:
     """Cascaded LODs of the welded surface, one GLB each plus ``lods.glb`` (MSFT_lod).
 
-    ``renderer``: a :class:`workers.render.Renderer` of ``surface.mesh`` to reuse (its
-    BVH is built once per job and shared with the thumbnails).
+    ``renderer``: called (inside the ``lod_render_error`` stage, whose time then
+    includes building it) for a :class:`workers.render.Renderer` of ``surface.mesh``
+    to reuse, or None; its BVH is built once per job and shared with the thumbnails.
 
     When the driving method selected salient points (``salient``) and the simplifier
     takes points (``Simplifier.takes_points``, ``preserve``) whose ``points`` the spec
@@ -85,7 +91,8 @@ def build_lods(
     reports, paths = [], [out / "saliency.glb"]
     with timer.stage("lod_render_error"):
         # 000, Section 4.2: 1 − SSIM of renders over the best set's views + top/bottom.
-        renderer = renderer if renderer is not None else Renderer(surface.mesh)
+        shared = renderer() if renderer is not None else None
+        renderer = shared if shared is not None else Renderer(surface.mesh, welded=True)
         image_error = ImageError(
             surface.mesh, comparison_views(renderer, driver), renderer=renderer
         )

@@ -95,6 +95,25 @@ def _depth_test(normalised, normals, ids, seen, depth, axes, s, width, height, r
 
 
 @nb.njit(cache=True, nogil=True)
+def _longest_edges(normalised, faces):
+    """float32 length of each face's longest edge (its squared edges summed x, y, z
+    in float32, as the column sums of the array form it replaces)."""
+    out = np.empty(faces.shape[0], dtype=np.float32)
+    for f in range(faces.shape[0]):
+        best = np.float32(0.0)
+        for k in range(3):
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            dx = normalised[a, 0] - normalised[b, 0]
+            dy = normalised[a, 1] - normalised[b, 1]
+            dz = normalised[a, 2] - normalised[b, 2]
+            d = dx * dx + dy * dy + dz * dz
+            if k == 0 or d > best:
+                best = d
+        out[f] = np.sqrt(best)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
 def _corner_normal_sums(vertices, faces, out):
     """``out[k, v]``: the sum, in face order, of ``(b − a) × (c − a)`` over the faces
     whose corner ``k`` is ``v`` (one pass; the three corner sums are added after,
@@ -127,9 +146,14 @@ class Renderer:
         the two render pixel for pixel in the same place.
     up : {"y", "z"}
         The world's up axis (:mod:`workers.render.views`).
+    welded : bool
+        No two vertices share a position (a welded surface,
+        :func:`workers.mesh.repair.prepare_surface`): smooth normals then need no
+        search for seam copies.
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, frame: Frame | None = None, up: str = "y"):
+    def __init__(self, mesh: trimesh.Trimesh, frame: Frame | None = None, up: str = "y",
+                 welded: bool = False):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
@@ -160,14 +184,13 @@ class Renderer:
                                   for z in (lo[2], hi[2])])
         self._reach = float(np.sqrt((used**2).sum(axis=1).max()))
         self._used_normalised = np.ascontiguousarray(normalised[self._used])
-        tri = normalised[faces]
-        longest = np.sqrt(np.max([((tri[:, a] - tri[:, b]) ** 2).sum(axis=1)
-                                  for a, b in ((0, 1), (1, 2), (2, 0))], axis=0))
+        longest = _longest_edges(normalised, faces)
         # Culling grid cells are as wide as the 99th-percentile edge; the faces with
         # a longer edge are added to the grid by their bounding boxes.
         self._cell_edge = float(np.quantile(longest, 0.99))
         self._long_faces = faces[longest > self._cell_edge]
         self._vertex_normals: np.ndarray | None = None
+        self._welded = welded
 
     # ------------------------------------------------------------------ cameras
     def camera(
@@ -428,7 +451,8 @@ class Renderer:
             sums = self._normal_sums()
             from workers.mesh.repair import weld_groups
 
-            group, first = weld_groups(self.vertices, 0.0)
+            group, first = ((None, self.vertices) if self._welded
+                            else weld_groups(self.vertices, 0.0))
             if len(first) < len(self.vertices):
                 merged = np.stack([np.bincount(group, sums[:, d]) for d in range(3)], axis=1)
                 sums = merged[group]

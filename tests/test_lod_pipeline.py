@@ -46,6 +46,16 @@ def test_levels_hit_their_targets_and_carry_saliency(lod_run):
         assert 0 <= sal.min() and sal.max() <= 1 and sal.max() > 0.5
 
 
+def test_levels_of_an_input_without_normals_are_welded(lod_run):
+    """A PLY without normals: each level has one vertex per position (normals of its
+    own), not the input's computed normals split at every corner, and no seams kept."""
+    out, result = lod_run
+    for i, level in enumerate(result.stats["lods"], start=1):
+        mesh = next(iter(trimesh.load(out / f"lod{i}.glb", process=False).geometry.values()))
+        assert len(mesh.vertices) == len(np.unique(mesh.vertices, axis=0)) == level["vertices"]
+        assert level["seams_kept"] is None
+
+
 def test_msft_lod_structure(lod_run):
     out, result = lod_run
     gltf, _ = read_glb((out / "lods.glb").read_bytes())

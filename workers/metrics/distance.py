@@ -89,6 +89,28 @@ def _min_over_candidates(points, cand, tri, best, lo, hi):
         best[i] = np.sqrt(m)
 
 
+@nb.njit(cache=True, nogil=True)
+def _triangles(v, f, tri, centroid, r):
+    """Corners, centroid ``(a + b + c) / 3`` and radius about the centroid (the
+    largest corner distance) of each face, in one pass; bit-identical to the array
+    form (gather, mean, ``einsum`` of the corner offsets) it replaces."""
+    for i in range(f.shape[0]):
+        for k in range(3):
+            for d in range(3):
+                tri[i, k, d] = v[f[i, k], d]
+        for d in range(3):
+            centroid[i, d] = (tri[i, 0, d] + tri[i, 1, d] + tri[i, 2, d]) / 3.0
+        best = 0.0
+        for k in range(3):
+            dx = tri[i, k, 0] - centroid[i, 0]
+            dy = tri[i, k, 1] - centroid[i, 1]
+            dz = tri[i, k, 2] - centroid[i, 2]
+            q = (dx * dx + dz * dz) + dy * dy  # the order numpy's einsum adds them in
+            if k == 0 or q > best:
+                best = q
+        r[i] = np.sqrt(best)
+
+
 def _nearest_candidates(points, cand, tri) -> np.ndarray:
     """:func:`_min_over_candidates` over all points, in chunks on the job's threads."""
     best = np.empty(len(points))
@@ -125,12 +147,12 @@ class SurfaceDistance:
     _MAX_LEVEL = 64
 
     def __init__(self, mesh: trimesh.Trimesh):
-        v = np.asarray(mesh.vertices, dtype=np.float64)
-        f = np.asarray(mesh.faces, dtype=np.int64)
-        self.tri = np.ascontiguousarray(v[f])
-        centroid = (self.tri[:, 0] + self.tri[:, 1] + self.tri[:, 2]) / 3.0
-        r = np.sqrt(np.max([np.einsum("ij,ij->i", d, d)
-                            for d in (self.tri[:, k] - centroid for k in range(3))], axis=0))
+        v = np.ascontiguousarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
+        f = np.ascontiguousarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+        self.tri = np.empty((len(f), 3, 3))
+        centroid = np.empty((len(f), 3))
+        r = np.empty(len(f))
+        _triangles(v, f, self.tri, centroid, r)
         self.n = len(f)
         r0 = float(np.quantile(r, 0.9)) if self.n else 0.0
         level = np.ones(self.n, dtype=np.int64)

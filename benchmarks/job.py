@@ -359,7 +359,15 @@ def table(runs: dict) -> str:
                  "Meshes: igea (269K faces), its fast-simplification decimation (100K), "
                  "trimesh subdivision once (1.07M) and twice (4.3M). Seconds from "
                  "report.json; peak RSS of the CLI process. *peer*: fast-simplification alone "
-                 "on the same welded surface and target, in the benchmark process.\n")
+                 "on the same welded surface and target, in the benchmark process. With "
+                 "several runs per tree (the section says how many; trees alternate run by "
+                 "run), each cell is the median and peak RSS the largest.\n")
+    lines.append("Stage accounting: from commit 'lod_render_error stage: builds the shared "
+                 "renderer itself' on, `lod_render_error` includes building the Renderer of "
+                 "the surface (Embree's BVH, shared with the thumbnails); earlier trees built "
+                 "it between the stages, in no stage's time (only CLI wall shows it), so "
+                 "their `lod_render_error` is that much smaller than what the user waits "
+                 "for.\n")
     jobs = runs.get("jobs", {})
     peers = runs.get("peers", {})
     svc = runs.get("service", {})
@@ -369,7 +377,10 @@ def table(runs: dict) -> str:
         if not rows:
             continue
         faces = next(iter(rows.values()))["surface_faces"]
+        reps = {lb: r.get("repeats", 1) for lb, r in rows.items()}
         lines.append(f"\n## {size}: {faces:,} faces\n")
+        lines.append("Runs per tree: " + ", ".join(f"{lb} {n}" for lb, n in reps.items())
+                     + "\n")
         labels = list(rows)
         head = "| stage | " + " | ".join(f"{lb} ({rows[lb]['commit']})" for lb in labels)
         lines.append(head + (" | after/before |" if len(labels) == 2 else " |"))
@@ -433,6 +444,20 @@ def table(runs: dict) -> str:
                 lines.append(f"| {size} | {ratio} | {q} | {b:.6g} | {a:.6g} | "
                              f"{'–' if h is None else f'{h:.2g}'} | {'yes' if ok else 'NO'} | "
                              f"{c['seconds'][0]:.2f} → {c['seconds'][1]:.2f} |")
+    if checks.get("artifacts"):
+        lines.append("\n## Outputs before vs after (the last run of each tree)\n")
+        lines.append("| mesh | pipeline_version | byte-identical | different bytes | "
+                     "LOD triangles the same | report.json fields that differ |")
+        lines.append("|---|---|---|---|---|---|")
+        for size, c in checks["artifacts"].items():
+            same = [n for n, ok in c["identical"].items() if ok]
+            other = [n for n, ok in c["identical"].items() if not ok]
+            tris = ", ".join(f"{n}: {'yes' if ok else 'NO'}"
+                             for n, ok in c["lod_triangles_same"].items())
+            diffs = "; ".join(d for d in c["report_diffs"] if not d.startswith(".spec")) or "none"
+            lines.append(f"| {size} | {' → '.join(map(str, c['versions']))} | "
+                         f"{', '.join(same) or '–'} | {', '.join(other) or '–'} | {tris} | "
+                         f"{diffs} |")
     if checks.get("thumbnail"):
         lines.append("\n## Thumbnail view before vs after\n")
         lines.append("| mesh | view before | view after | score before | score after | "
@@ -485,6 +510,8 @@ def main() -> None:
     ap.add_argument("--trees", default="before,after")
     ap.add_argument("--after", help="commit of the 'after' tree (default: this tree)")
     ap.add_argument("--sizes", default=",".join(SIZES))
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="CLI runs per tree and size (alternating trees); stage medians")
     ap.add_argument("--service", default="", help="sizes to run through the service too")
     ap.add_argument("--peers", action="store_true", help="measure fast-simplification alone")
     ap.add_argument("--checks", choices=["all", "thumbnail"],
@@ -511,14 +538,21 @@ def main() -> None:
             run_cli(tree, warm, OUT / f"job_{label}_warm")
         for size in sizes:
             mesh = mesh_path(size)
+            done: dict[str, list[dict]] = {label: [] for label in trees}
+            # Trees alternate run by run, so that a change in the machine's load
+            # falls on both.
+            for rep in range(args.repeats):
+                for label, tree in trees.items():
+                    print(f"job {label} {size} ({rep + 1}/{args.repeats}) ...", flush=True)
+                    r = run_cli(tree, mesh, OUT / f"job_{label}_{size}")
+                    done[label].append(r)
+                    print(f"  total {sum(r['timings'].values()):.2f} s, wall {r['wall_s']:.2f} s,"
+                          f" {r['peak_rss_mb']:.0f} MB: {r['timings']}", flush=True)
             for label, tree in trees.items():
-                print(f"job {label} {size} ...", flush=True)
-                r = run_cli(tree, mesh, OUT / f"job_{label}_{size}")
+                r = _median_run(done[label])
                 r.update(label=label, commit=tree_commit(tree))
                 runs.setdefault("jobs", {}).setdefault(label, {})[size] = r
-                print(f"  total {sum(r['timings'].values()):.2f} s, wall {r['wall_s']:.2f} s, "
-                      f"{r['peak_rss_mb']:.0f} MB: {r['timings']}", flush=True)
-                save_runs(runs)
+            save_runs(runs)
             if args.peers:
                 runs.setdefault("peers", {})[size] = peer_fast_simplification(mesh)
                 save_runs(runs)
@@ -533,6 +567,64 @@ def main() -> None:
             save_runs(runs)
     RESULT.write_text(table(runs))
     print(RESULT.read_text())
+
+
+def _triangles(path: Path) -> list:
+    """The faces of a GLB as sorted corner-position triples (winding kept: each
+    triangle starts at its smallest corner), whatever the vertex order or splitting."""
+    import trimesh
+
+    mesh = trimesh.load(path, force="mesh", process=False)
+    tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]
+    out = []
+    for t in tri:
+        c = [tuple(x) for x in t]
+        k = c.index(min(c))
+        out.append(tuple(c[k:] + c[:k]))
+    return sorted(out)
+
+
+def artifact_check(before: Path, after: Path) -> dict:
+    """The two trees' outputs of one job: which files are byte-identical, whether each
+    LOD has the same triangles (as positions), and the report.json fields (timings and
+    host aside) that differ."""
+    files = sorted(p.name for p in before.iterdir() if p.name != "report.json")
+    same = {name: (after / name).exists()
+            and (before / name).read_bytes() == (after / name).read_bytes() for name in files}
+    lods = {name: _triangles(before / name) == _triangles(after / name)
+            for name in files if name.startswith("lod") and name != "lods.glb"}
+    a, b = (json.loads((d / "report.json").read_text()) for d in (before, after))
+    diffs: list[str] = []
+
+    def walk(x, y, path):
+        if isinstance(x, dict) and isinstance(y, dict):
+            for k in sorted(set(x) | set(y)):
+                if path == "" and k in ("timings_s", "host", "pipeline_version"):
+                    continue
+                walk(x.get(k), y.get(k), f"{path}.{k}")
+        elif isinstance(x, list) and isinstance(y, list) and len(x) == len(y):
+            for i, (u, v) in enumerate(zip(x, y, strict=True)):
+                walk(u, v, f"{path}[{i}]")
+        elif x != y:
+            diffs.append(f"{path}: {x!r} → {y!r}")
+
+    walk(a, b, "")
+    return {"identical": same, "lod_triangles_same": lods, "report_diffs": diffs,
+            "versions": [a.get("pipeline_version"), b.get("pipeline_version")]}
+
+
+def _median_run(rs: list[dict]) -> dict:
+    """One record of repeated runs: each stage's, the wall's and the first output's
+    median, the largest peak RSS; the last run's report fields."""
+    out = dict(rs[-1])
+    out["timings"] = {k: float(np.median([r["timings"][k] for r in rs if k in r["timings"]]))
+                      for k in rs[-1]["timings"]}
+    for k in ("wall_s", "first_output_s"):
+        vals = [r[k] for r in rs if r[k] is not None]
+        out[k] = float(np.median(vals)) if vals else None
+    out["peak_rss_mb"] = max(r["peak_rss_mb"] for r in rs)
+    out["repeats"] = len(rs)
+    return out
 
 
 def run_checks(runs: dict, trees: dict, errors: bool = True) -> None:
@@ -573,6 +665,8 @@ def run_checks(runs: dict, trees: dict, errors: bool = True) -> None:
     jobs = runs.get("jobs", {})
     for size in SIZES:
         if size in jobs.get("before", {}) and size in jobs.get("after", {}):
+            checks.setdefault("artifacts", {})[size] = artifact_check(
+                OUT / f"job_before_{size}", OUT / f"job_after_{size}")
             views = [jobs["before"][size]["thumbnail"]["view"],
                      jobs["after"][size]["thumbnail"]["view"]]
             scores = thumbnail_score(size, views, OUT / f"job_after_{size}")

@@ -114,6 +114,25 @@ def _longest_edges(normalised, faces):
 
 
 @nb.njit(cache=True, nogil=True)
+def _face_normals(vertices, faces, out):
+    """``(b − a) × (c − a)`` of each face divided by its length (zero where that is 0),
+    in one pass; the same float64 operations, in the same order, as ``np.cross`` and
+    ``np.linalg.norm`` over the gathered corners."""
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                      vertices[b, 2] - vertices[a, 2])
+        wx, wy, wz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                      vertices[c, 2] - vertices[a, 2])
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if length > 0:
+            out[f, 0], out[f, 1], out[f, 2] = nx / length, ny / length, nz / length
+        else:
+            out[f, 0] = out[f, 1] = out[f, 2] = 0.0
+
+
+@nb.njit(cache=True, nogil=True)
 def _corner_normal_sums(vertices, faces, out):
     """``out[k, v]``: the sum, in face order, of ``(b − a) × (c − a)`` over the faces
     whose corner ``k`` is ``v`` (one pass; the three corner sums are added after,
@@ -429,11 +448,11 @@ class Renderer:
     # ------------------------------------------------------------------ normals
     @property
     def face_normals(self) -> np.ndarray:
+        """``(m, 3)`` float64 unit face normals (right-handed in the corner order), zero
+        for faces without area."""
         if self._face_normals is None:
-            tri = self.vertices[self.faces]
-            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            length = np.linalg.norm(n, axis=1, keepdims=True)
-            self._face_normals = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+            self._face_normals = np.empty((len(self.faces), 3))
+            _face_normals(self.vertices, self.faces, self._face_normals)
         return self._face_normals
 
     def _normal_sums(self) -> np.ndarray:

@@ -259,7 +259,7 @@ def peer_fast_simplification(mesh: Path, ratio: float = 0.1, repeats: int = 3) -
         t0 = time.perf_counter()
         lod_chain(surface, sal, [target], simplifier, simplifier.params())
         engine.append(time.perf_counter() - t0)
-    return {"seconds": float(np.median(times)), "faces": int(len(f)), "target": target,
+    return {"seconds": float(min(times)), "faces": int(len(f)), "target": target,
             "engine_first": engine[0], "engine_warm": engine[1]}
 
 
@@ -361,7 +361,12 @@ def table(runs: dict) -> str:
                  "report.json; peak RSS of the CLI process. *peer*: fast-simplification alone "
                  "on the same welded surface and target, in the benchmark process. With "
                  "several runs per tree (the section says how many; trees alternate run by "
-                 "run), each cell is the median and peak RSS the largest.\n")
+                 "run), each cell is the fastest of them (per stage; the total is their "
+                 "sum) and peak RSS the largest. The process's first numba kernel call "
+                 "sets numba up (typing and code generation, once per process, a few "
+                 "tenths of a second): it lands in the first stage that calls a kernel, "
+                 "`repair` from this branch on (its topology and face areas), `learned` "
+                 "before; a service worker pays it in its warm-up, before any job.\n")
     lines.append("Stage accounting: from commit 'lod_render_error stage: builds the shared "
                  "renderer itself' on, `lod_render_error` includes building the Renderer of "
                  "the surface (Embree's BVH, shared with the thumbnails); earlier trees built "
@@ -417,7 +422,8 @@ def table(runs: dict) -> str:
             lines.append(f"| {name} | {cells}{ratio} |")
         peer = peers.get(size)
         if peer:
-            lines.append(f"| peer: fast-simplification alone | {peer['seconds']:.2f} "
+            lines.append("| peer: fast-simplification alone (fastest of 3) | "
+                         f"{peer['seconds']:.2f} "
                          f"(target {peer['target']:,}) |")
             if "engine_warm" in peer:
                 lines.append(f"| the stage's lod_chain alone: first call / warm | "
@@ -511,7 +517,7 @@ def main() -> None:
     ap.add_argument("--after", help="commit of the 'after' tree (default: this tree)")
     ap.add_argument("--sizes", default=",".join(SIZES))
     ap.add_argument("--repeats", type=int, default=1,
-                    help="CLI runs per tree and size (alternating trees); stage medians")
+                    help="CLI runs per tree and size (alternating trees); each stage's fastest")
     ap.add_argument("--service", default="", help="sizes to run through the service too")
     ap.add_argument("--peers", action="store_true", help="measure fast-simplification alone")
     ap.add_argument("--checks", choices=["all", "thumbnail"],
@@ -549,7 +555,7 @@ def main() -> None:
                     print(f"  total {sum(r['timings'].values()):.2f} s, wall {r['wall_s']:.2f} s,"
                           f" {r['peak_rss_mb']:.0f} MB: {r['timings']}", flush=True)
             for label, tree in trees.items():
-                r = _median_run(done[label])
+                r = _fastest_run(done[label])
                 r.update(label=label, commit=tree_commit(tree))
                 runs.setdefault("jobs", {}).setdefault(label, {})[size] = r
             save_runs(runs)
@@ -613,15 +619,16 @@ def artifact_check(before: Path, after: Path) -> dict:
             "versions": [a.get("pipeline_version"), b.get("pipeline_version")]}
 
 
-def _median_run(rs: list[dict]) -> dict:
+def _fastest_run(rs: list[dict]) -> dict:
     """One record of repeated runs: each stage's, the wall's and the first output's
-    median, the largest peak RSS; the last run's report fields."""
+    fastest (the machine's load only ever adds time), the largest peak RSS; the last
+    run's report fields."""
     out = dict(rs[-1])
-    out["timings"] = {k: float(np.median([r["timings"][k] for r in rs if k in r["timings"]]))
+    out["timings"] = {k: float(min(r["timings"][k] for r in rs if k in r["timings"]))
                       for k in rs[-1]["timings"]}
     for k in ("wall_s", "first_output_s"):
         vals = [r[k] for r in rs if r[k] is not None]
-        out[k] = float(np.median(vals)) if vals else None
+        out[k] = float(min(vals)) if vals else None
     out["peak_rss_mb"] = max(r["peak_rss_mb"] for r in rs)
     out["repeats"] = len(rs)
     return out

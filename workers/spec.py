@@ -58,7 +58,10 @@ from workers.segmentation.options import IntegrateSpec
 #: error report samples until its 95 % intervals are within 3 % (values move by sampling
 #: noise, ``sampling``/``confidence`` added), visual_attention's luminance by rgb2gray,
 #: the learned model retrained on 56 features and the point-only fixation sets;
-#: 11: the segmentation's α-expansion stops when a cycle gains < 10⁻⁴ of the energy).
+#: 11: LODs carry an input's normals only when its file had them (writing saliency.glb
+#: had cached computed normals that the LOD then split at every corner): an LOD of
+#: an input without normals is welded, with normals of its own, ``seams_kept`` None;
+#: the segmentation's α-expansion stops when a cycle gains < 10⁻⁴ of the energy).
 PIPELINE_VERSION = "11"
 
 

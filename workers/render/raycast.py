@@ -67,13 +67,14 @@ class Hits:
 
 
 @nb.njit(cache=True, nogil=True)
-def _depth_test(normalised, normals, used, seen, depth, axes, s, width, height, radius, slack):
-    """Mark in ``seen`` the used vertices that face the camera (``axes[:, 2]``) and
-    project inside the image no deeper than ``depth`` at their pixel plus ``slack``
-    (see :meth:`Renderer.visible_vertices`)."""
+def _depth_test(normalised, normals, ids, seen, depth, axes, s, width, height, radius, slack):
+    """Mark in ``seen`` the vertices ``ids`` (used ones) that face the camera
+    (``axes[:, 2]``) and project inside the image no deeper than ``depth`` at their
+    pixel plus ``slack`` (see :meth:`Renderer.visible_vertices`)."""
     cx, cy = width / 2.0 - 0.5, height / 2.0 - 0.5
-    for i in range(normalised.shape[0]):
-        if seen[i] or not used[i]:
+    for j in range(ids.shape[0]):
+        i = ids[j]
+        if seen[i]:
             continue
         px, py, pz = normalised[i, 0], normalised[i, 1], normalised[i, 2]
         x = px * axes[0, 0] + py * axes[1, 0] + pz * axes[2, 0]
@@ -93,6 +94,63 @@ def _depth_test(normalised, normals, used, seen, depth, axes, s, width, height, 
             seen[i] = True
 
 
+@nb.njit(cache=True, nogil=True)
+def _longest_edges(normalised, faces):
+    """float32 length of each face's longest edge (its squared edges summed x, y, z
+    in float32, as the column sums of the array form it replaces)."""
+    out = np.empty(faces.shape[0], dtype=np.float32)
+    for f in range(faces.shape[0]):
+        best = np.float32(0.0)
+        for k in range(3):
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            dx = normalised[a, 0] - normalised[b, 0]
+            dy = normalised[a, 1] - normalised[b, 1]
+            dz = normalised[a, 2] - normalised[b, 2]
+            d = dx * dx + dy * dy + dz * dz
+            if k == 0 or d > best:
+                best = d
+        out[f] = np.sqrt(best)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _face_normals(vertices, faces, out):
+    """``(b − a) × (c − a)`` of each face divided by its length (zero where that is 0),
+    in one pass; the same float64 operations, in the same order, as ``np.cross`` and
+    ``np.linalg.norm`` over the gathered corners."""
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                      vertices[b, 2] - vertices[a, 2])
+        wx, wy, wz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                      vertices[c, 2] - vertices[a, 2])
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if length > 0:
+            out[f, 0], out[f, 1], out[f, 2] = nx / length, ny / length, nz / length
+        else:
+            out[f, 0] = out[f, 1] = out[f, 2] = 0.0
+
+
+@nb.njit(cache=True, nogil=True)
+def _corner_normal_sums(vertices, faces, out):
+    """``out[k, v]``: the sum, in face order, of ``(b − a) × (c − a)`` over the faces
+    whose corner ``k`` is ``v`` (one pass; the three corner sums are added after,
+    corner 0 first, as one ``bincount`` per corner would)."""
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                      vertices[b, 2] - vertices[a, 2])
+        wx, wy, wz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                      vertices[c, 2] - vertices[a, 2])
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        for k in range(3):
+            v = faces[f, k]
+            out[k, v, 0] += nx
+            out[k, v, 1] += ny
+            out[k, v, 2] += nz
+
+
 class Renderer:
     """The BVH of one mesh, built once and reused for every view.
 
@@ -107,9 +165,14 @@ class Renderer:
         the two render pixel for pixel in the same place.
     up : {"y", "z"}
         The world's up axis (:mod:`workers.render.views`).
+    welded : bool
+        No two vertices share a position (a welded surface,
+        :func:`workers.mesh.repair.prepare_surface`): smooth normals then need no
+        search for seam copies.
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, frame: Frame | None = None, up: str = "y"):
+    def __init__(self, mesh: trimesh.Trimesh, frame: Frame | None = None, up: str = "y",
+                 welded: bool = False):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
@@ -132,6 +195,7 @@ class Renderer:
         self._face_normals: np.ndarray | None = None
         self._used = np.zeros(len(vertices), dtype=bool)
         self._used[faces.ravel()] = True
+        self._used_ids = np.flatnonzero(self._used)
         # Bounds of the used vertices (normalised) for culling rays that must miss.
         used = normalised[self._used].astype(np.float64)
         lo, hi = used.min(axis=0), used.max(axis=0)
@@ -139,14 +203,13 @@ class Renderer:
                                   for z in (lo[2], hi[2])])
         self._reach = float(np.sqrt((used**2).sum(axis=1).max()))
         self._used_normalised = np.ascontiguousarray(normalised[self._used])
-        tri = normalised[faces]
-        longest = np.sqrt(np.max([((tri[:, a] - tri[:, b]) ** 2).sum(axis=1)
-                                  for a, b in ((0, 1), (1, 2), (2, 0))], axis=0))
+        longest = _longest_edges(normalised, faces)
         # Culling grid cells are as wide as the 99th-percentile edge; the faces with
         # a longer edge are added to the grid by their bounding boxes.
         self._cell_edge = float(np.quantile(longest, 0.99))
         self._long_faces = faces[longest > self._cell_edge]
         self._vertex_normals: np.ndarray | None = None
+        self._welded = welded
 
     # ------------------------------------------------------------------ cameras
     def camera(
@@ -368,8 +431,8 @@ class Renderer:
         smaller than a pixel, which no pixel centre hits, still count when nothing
         hides them). A vertex falling on a background pixel counts only through its
         faces: at the silhouette the depth image says nothing. Vertices no face
-        uses are never visible. ``tested`` (bool per vertex, a subset of the used
-        vertices) restricts the depth test to those vertices.
+        uses are never visible. ``tested`` (sorted ids of used vertices) restricts
+        the depth test to those vertices: the test's one pass then visits only them.
         """
         seen = np.zeros(len(self.vertices), dtype=bool)
         seen[self.faces[hits.face[hits.mask]].ravel()] = True
@@ -381,7 +444,7 @@ class Renderer:
             # fused): the same test as the array expression it replaces, without
             # its million-row temporaries per view.
             _depth_test(self._normalised, self.vertex_normals,
-                        self._used if tested is None else tested, seen,
+                        self._used_ids if tested is None else tested, seen,
                         np.ascontiguousarray(hits.depth), axes, float(cam.pixel_size_normalised),
                         cam.width, cam.height, float(self.frame.radius),
                         2.0 * float(cam.pixel_size))
@@ -390,19 +453,18 @@ class Renderer:
     # ------------------------------------------------------------------ normals
     @property
     def face_normals(self) -> np.ndarray:
+        """``(m, 3)`` float64 unit face normals (right-handed in the corner order), zero
+        for faces without area."""
         if self._face_normals is None:
-            tri = self.vertices[self.faces]
-            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            length = np.linalg.norm(n, axis=1, keepdims=True)
-            self._face_normals = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+            self._face_normals = np.empty((len(self.faces), 3))
+            _face_normals(self.vertices, self.faces, self._face_normals)
         return self._face_normals
 
     def _normal_sums(self) -> np.ndarray:
-        tri = self.vertices[self.faces]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 · area
-        nv = len(self.vertices)
-        return np.stack([sum(np.bincount(self.faces[:, k], n[:, d], minlength=nv)
-                             for k in range(3)) for d in range(3)], axis=1)
+        """Per vertex, the sum of its faces' cross products (length 2 · area)."""
+        per_corner = np.zeros((3, len(self.vertices), 3))
+        _corner_normal_sums(self.vertices, self.faces, per_corner)
+        return per_corner[0] + per_corner[1] + per_corner[2]
 
     @property
     def vertex_normals(self) -> np.ndarray:
@@ -413,7 +475,8 @@ class Renderer:
             sums = self._normal_sums()
             from workers.mesh.repair import weld_groups
 
-            group, first = weld_groups(self.vertices, 0.0)
+            group, first = ((None, self.vertices) if self._welded
+                            else weld_groups(self.vertices, 0.0))
             if len(first) < len(self.vertices):
                 merged = np.stack([np.bincount(group, sums[:, d]) for d in range(3)], axis=1)
                 sums = merged[group]

@@ -355,7 +355,8 @@ def table(runs: dict) -> str:
     lines.append("# The default job, stage by stage (benchmarks/job.py)\n")
     lines.append(f"`salience run MESH --lod 0.1 -o out/` (method {METHOD}, simplifier "
                  "saliency_weighted, thumbnails on), a fresh process per run; "
-                 f"{cores} cores shared with other sessions (timings are noisy). "
+                 f"{cores} cores, 1-minute load average {os.getloadavg()[0]:.1f} when this "
+                 "table was written (other work on the machine makes timings noisy). "
                  "Meshes: igea (269K faces), its fast-simplification decimation (100K), "
                  "trimesh subdivision once (1.07M) and twice (4.3M). Seconds from "
                  "report.json; peak RSS of the CLI process. *peer*: fast-simplification alone "

@@ -21,6 +21,7 @@ Usage: ``.venv/bin/python benchmarks/sampling.py [--repeats 3] [--write]``
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -118,9 +119,9 @@ def render(rows: list[dict], speed: dict, command: str) -> str:
         "",
         "## Speed: 100K samples on 100K vertices",
         "",
-        "CPU s is this process's CPU time over all its threads; on the shared machine",
-        "these runs had (load average about 12 on 2 cores, from other sessions) the wall",
-        "times include the other tenants' share.",
+        "CPU s is this process's CPU time over all its threads; wall times include what",
+        f"else ran on the machine (1-minute load average {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores as this table was written).",
         "",
         "| mesh | vertices | ours median s | runs s | CPU s | points | peer "
         "`trimesh.sample.sample_surface_even` median s | runs s | peer points "

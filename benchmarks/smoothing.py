@@ -26,6 +26,7 @@ Usage: ``.venv/bin/python benchmarks/smoothing.py [--repeats 3] [--write]``
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -175,9 +176,9 @@ def render(rows: list[dict], speed: dict, command: str) -> str:
         "",
         "## Speed at 100K vertices",
         "",
-        "CPU s is this process's CPU time over all its threads; on the shared machine",
-        "these runs had (load average about 12 on 2 cores, from other sessions) the wall",
-        "times include the other tenants' share.",
+        "CPU s is this process's CPU time over all its threads; wall times include what",
+        f"else ran on the machine (1-minute load average {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores as this table was written).",
         "",
         "| mesh | vertices | guided solve (CG, assembly incl.) median s | runs s | CPU s "
         "| peer: SuperLU factorisation of the same system median s | runs s "

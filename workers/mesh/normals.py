@@ -18,7 +18,7 @@ the faces once with the same arithmetic, in the same order:
   ``TOL_ZERO`` is scaled by its own norm, not divided by it).
 
 The result equals trimesh's to the last bit or within a rounding of the float64
-sums (``tests/test_export.py`` compares them); the exported GLB stores float32.
+sums (``tests/test_mesh_io.py`` compares them); the exported GLB stores float32.
 """
 
 from __future__ import annotations

@@ -113,18 +113,23 @@ def _longest_edges(normalised, faces):
     return out
 
 
+@nb.njit(cache=True, inline="always")
+def _face_cross(vertices, a, b, c):
+    """``(b − a) × (c − a)`` of one face, as ``np.cross`` computes it."""
+    ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                  vertices[b, 2] - vertices[a, 2])
+    wx, wy, wz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                  vertices[c, 2] - vertices[a, 2])
+    return uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+
+
 @nb.njit(cache=True, nogil=True)
 def _face_normals(vertices, faces, out):
     """``(b − a) × (c − a)`` of each face divided by its length (zero where that is 0),
     in one pass; the same float64 operations, in the same order, as ``np.cross`` and
     ``np.linalg.norm`` over the gathered corners."""
     for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
-                      vertices[b, 2] - vertices[a, 2])
-        wx, wy, wz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
-                      vertices[c, 2] - vertices[a, 2])
-        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        nx, ny, nz = _face_cross(vertices, faces[f, 0], faces[f, 1], faces[f, 2])
         length = np.sqrt(nx * nx + ny * ny + nz * nz)
         if length > 0:
             out[f, 0], out[f, 1], out[f, 2] = nx / length, ny / length, nz / length
@@ -138,12 +143,7 @@ def _corner_normal_sums(vertices, faces, out):
     whose corner ``k`` is ``v`` (one pass; the three corner sums are added after,
     corner 0 first, as one ``bincount`` per corner would)."""
     for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
-                      vertices[b, 2] - vertices[a, 2])
-        wx, wy, wz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
-                      vertices[c, 2] - vertices[a, 2])
-        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        nx, ny, nz = _face_cross(vertices, faces[f, 0], faces[f, 1], faces[f, 2])
         for k in range(3):
             v = faces[f, k]
             out[k, v, 0] += nx

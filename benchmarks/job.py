@@ -25,7 +25,7 @@ so a slow "before" can be measured once and the table rebuilt;
 
 Usage::
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/job.py --base 192bfd5 \
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/job.py [--base e0baca7] [--repeats 3] \
         [--trees before,after] [--sizes 100k,270k,1m,4m] [--service 100k,270k,1m] \
         [--checks] [--report-only]
 """
@@ -513,7 +513,7 @@ def targets(r: dict, peer: dict | None, size: str) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--base", default="192bfd5", help="commit of the 'before' tree")
+    ap.add_argument("--base", default="e0baca7", help="commit of the 'before' tree")
     ap.add_argument("--trees", default="before,after")
     ap.add_argument("--after", help="commit of the 'after' tree (default: this tree)")
     ap.add_argument("--sizes", default=",".join(SIZES))

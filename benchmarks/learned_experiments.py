@@ -18,6 +18,10 @@ A configuration is a JSON object; keys (defaults = the shipped settings):
   the mesh), ``mean`` (time / mean);
 - ``points``: weight of each point-only set relative to a mesh (0 = left out);
 - ``columns``: ``all`` or ``no_knn`` (without the point-neighbourhood group);
+- ``drop``: feature names (or name prefixes ending in ``*``) left out of the fit;
+- ``ranks``: feature names whose rank within each set (over all its rows, NaN kept)
+  is added as a column;
+- ``loss``: shorthand for ``gbt.loss`` (e.g. ``poisson``);
 - ``posts``: umbrella-smoothing iterations of the predicted map tried after the fit.
 
 Every run appends its rows to ``benchmarks/out/learned-experiments.log``;
@@ -106,19 +110,30 @@ def run(cfg: dict, meshes, points, adjacency) -> list[str]:
 
     t0 = time.perf_counter()
     rows = cfg.get("rows", ROWS_PER_MESH)
-    cols = (slice(None) if cfg.get("columns", "all") == "all"
-            else slice(0, FEATURE_NAMES.index("knn_disp_8")))
+    cols = (list(range(len(FEATURE_NAMES))) if cfg.get("columns", "all") == "all"
+            else list(range(FEATURE_NAMES.index("knn_disp_8"))))
+    drop = cfg.get("drop", [])
+    cols = [c for c in cols if not any(
+        FEATURE_NAMES[c] == d or (d.endswith("*") and FEATURE_NAMES[c].startswith(d[:-1]))
+        for d in drop)]
     sets = {}
     chosen = [(p, 1.0) for p in meshes]
     chosen += [(p, cfg["points"]) for p in points] if cfg.get("points", 0) > 0 else []
+    def matrix(p):
+        x = p.features[:, cols]
+        extra = [rankdata(p.features[:, FEATURE_NAMES.index(r)], nan_policy="keep") / len(x)
+                 for r in cfg.get("ranks", [])]
+        return np.column_stack([x, *extra]) if extra else x
+
     for p, weight in chosen:
         seed = int.from_bytes(hashlib.sha256(p.name.encode()).digest()[:4], "little")
         n = len(p.vertices)
         idx = np.sort(np.random.default_rng(seed).choice(n, min(rows, n), replace=False))
-        sets[p.name] = (p.features[p.vertices[idx]][:, cols],
+        sets[p.name] = (matrix(p)[p.vertices[idx]],
                         _target(p.time, cfg.get("target", "max"))[idx],
                         np.full(len(idx), weight * rows / len(idx)))
-    settings = {**GBT_SETTINGS, **cfg.get("gbt", {})}
+    settings = {**GBT_SETTINGS, **cfg.get("gbt", {}),
+                **({"loss": cfg["loss"]} if "loss" in cfg else {})}
     scores: dict[int, list] = {}
     for held in meshes:
         train = [v for k, v in sets.items() if k != held.name]
@@ -126,7 +141,7 @@ def run(cfg: dict, meshes, points, adjacency) -> list[str]:
         with threadpool_limits(1):
             est.fit(np.concatenate([t[0] for t in train]), np.concatenate([t[1] for t in train]),
                     sample_weight=np.concatenate([t[2] for t in train]))
-        raw = est.predict(held.features[:, cols].astype(np.float64))
+        raw = est.predict(matrix(held).astype(np.float64))
         for post in cfg.get("posts", [0]):
             s = laplacian_smooth(raw, adjacency[held.name], post) if post else raw
             sv = s[held.vertices]

@@ -231,3 +231,58 @@ def test_point_only_fixation_sets_train_the_model(tmp_path, capsys):
     used = {m["name"]: m for m in load_model(tmp_path / "m.npz").training["meshes"]}
     assert used["p3"]["rows"] == min(ROWS_PER_MESH, len(mesh.vertices))
     assert used["b1"]["weight"] == 1.0
+
+
+def test_splat_visibility_sees_the_outside_and_agrees_with_ray_casting():
+    """On a convex sphere every point faces about half the views and is seen by them;
+    the points of a small sphere inside a larger one are never seen; on spheres that
+    hide each other the point-splat visibility follows the ray-cast one (the mesh-only
+    columns)."""
+    from workers.geometry.curvature import vertex_normals
+    from workers.saliency.learned_features import (
+        FEATURE_NAMES,
+        canonical_frame,
+        splat_visibility,
+        vertex_features,
+    )
+
+    sphere = trimesh.creation.icosphere(subdivisions=5)
+    v = np.asarray(sphere.vertices)
+    seen = splat_visibility(v, v.copy())[0]
+    assert np.median(seen) == pytest.approx(0.5, abs=0.05) and seen.min() > 0.3
+    inner = trimesh.creation.icosphere(subdivisions=4)
+    both = np.concatenate([v, 0.3 * np.asarray(inner.vertices)])
+    nrm = np.concatenate([v, np.asarray(inner.vertices)])
+    seen = splat_visibility(both, nrm)[0]
+    assert seen[len(v):].max() == 0.0 and np.median(seen[:len(v)]) > 0.4
+
+    # Four overlapping spheres hide parts of each other.
+    parts = [trimesh.creation.icosphere(subdivisions=4, radius=0.6) for _ in range(4)]
+    for part, c in zip(parts, [(0, 0, 0), (0.9, 0, 0), (0, 0.9, 0), (0, 0, 0.9)], strict=True):
+        part.apply_translation(c)
+    mesh = trimesh.util.concatenate(parts)
+    x = vertex_features(mesh.vertices, mesh.faces)
+    for name, r in (("vis_all", 0.85), ("vis_front", 0.85), ("vis_top", 0.85),
+                    ("frontalness", 0.7)):
+        a, b = x[:, FEATURE_NAMES.index(name)], x[:, FEATURE_NAMES.index("p" + name)]
+        assert np.corrcoef(a, b)[0, 1] > r, name
+    # The same columns from the points alone (point_rows calls the same function).
+    c = canonical_frame(mesh.vertices, (0, 1, 0), (0, 0, 1))
+    alone = splat_visibility(c, vertex_normals(c, mesh.faces))[0]
+    np.testing.assert_allclose(alone, x[:, FEATURE_NAMES.index("pvis_all")], atol=1e-6)
+
+
+def test_point_thickness_measures_a_thin_plate():
+    """Points sampled on both faces of a plate 2 × 2 × 0.06 (normals ±z): the point
+    thickness of the faces' inner points is the plate's thickness."""
+    from workers.saliency.learned_features import FEATURE_NAMES, point_rows
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-1.0, 1.0, size=(20_000, 2))
+    top = np.arange(len(xy)) % 2 == 0
+    pts = np.column_stack([xy, np.where(top, 0.03, -0.03)])
+    nrm = np.column_stack([np.zeros((len(xy), 2)), np.where(top, 1.0, -1.0)])
+    rows = point_rows(pts, nrm)
+    inner = np.abs(xy).max(axis=1) < 0.8
+    thick = rows[inner, FEATURE_NAMES.index("knn_thickness")]
+    assert np.median(thick) == pytest.approx(0.06, rel=0.05)

@@ -56,8 +56,9 @@ from workers.saliency import methods
 #: input's colours and writes salient_points.json, as on a static mesh; 10: the LOD
 #: error report samples until its 95 % intervals are within 3 % (values move by sampling
 #: noise, ``sampling``/``confidence`` added), visual_attention's luminance by rgb2gray,
-#: the learned model retrained on 56 features and the point-only fixation sets).
-PIPELINE_VERSION = "10"
+#: the learned model retrained on 56 features and the point-only fixation sets;
+#: 11: learned's point-splat visibility and point thickness features, model retrained).
+PIPELINE_VERSION = "11"
 
 
 #: Fields the cache key never includes: they do not change a job's output.

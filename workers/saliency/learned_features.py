@@ -30,16 +30,27 @@ Groups (names in :data:`FEATURE_NAMES`, order fixed: a model stores them):
   neighbours (k scaled with the point count from :data:`NEIGHBOUR_COUNTS` at
   :data:`REFERENCE_POINTS` points, the data's sampling), the displacement
   (p − mean of the k neighbours) · n, the same over the distance to the k-th
-  neighbour, and the normal variation 1 − mean |n · n_j|.
+  neighbour, and the normal variation 1 − mean |n · n_j|; and a point thickness: the
+  distance along −n to the nearest of the largest neighbourhood's points that faces
+  the other way (n · n_j < −0.5) and lies behind the tangent plane (capped at that
+  neighbourhood's radius: it sees thin parts only).
+- point-splat visibility (:func:`splat_visibility`, on points too): the view-sphere
+  visibility group again, but each view's depth buffer is made by splatting the points
+  (one pixel = the median distance to the :data:`SPLAT_NEIGHBOUR`-th neighbour) instead
+  of ray casting the faces; a point counts as seen when no splat at its pixel is more
+  than a slack in front of it (the slack grows with the point's own slope across a
+  splat, so a tilted surface does not hide itself).
 
 :func:`point_rows` gives a point set's full feature rows: the position and normal
 groups as on a mesh (ranks by point count instead of area), the point-neighbourhood
-group, and NaN for the groups that need a surface (curvature, graph displacement,
-visibility, thickness); the trees send NaN down a learned branch.
+and point-splat groups, and NaN for the groups that need a surface (curvature, graph
+displacement, ray-cast visibility and thickness); the trees send NaN down a learned
+branch.
 """
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
@@ -61,6 +72,15 @@ NEIGHBOUR_COUNTS = (8, 16, 32, 64, 128, 256)
 REFERENCE_POINTS = 20_000
 MAX_NEIGHBOURS = 512
 _CHUNK = 2048
+#: Point-splat visibility: views, the neighbour whose distance sets the pixel size,
+#: the splat's half-width in pixels, the depth slack in pixels and the largest slope
+#: (tan of the angle between normal and view) the slack grows with.
+SPLAT_VIEWS = 64
+SPLAT_NEIGHBOUR = 6
+SPLAT_RADIUS = 1
+SPLAT_SLACK = 1.0
+SPLAT_MAX_TAN = 8.0
+_SPLAT_MAX_PIXELS = 1024
 
 FEATURE_NAMES: tuple[str, ...] = (
     "y", "z", "abs_x", "radial", "centre_dist", "rank_y", "rank_z", "rank_abs_x",
@@ -74,6 +94,7 @@ FEATURE_NAMES: tuple[str, ...] = (
     "thickness", "thickness_s8",
     *(f"{kind}_{k}" for k in NEIGHBOUR_COUNTS
       for kind in ("knn_disp", "knn_disp_rel", "knn_normal_var")),
+    "knn_thickness", "pvis_all", "pvis_front", "pvis_top", "pfrontalness",
 )
 #: Columns a point set without faces has (the rest are NaN in :func:`point_rows`).
 POINT_COLUMNS: tuple[int, ...] = (*range(11), *range(FEATURE_NAMES.index("thickness_s8") + 1,
@@ -178,10 +199,10 @@ def point_features(v: NDArray[np.float64], normals: NDArray[np.float64]) -> list
 
     n = len(v)
     if n < 4:
-        return [np.zeros(n) for _ in range(3 * len(NEIGHBOUR_COUNTS))]
+        return [np.zeros(n) for _ in range(3 * len(NEIGHBOUR_COUNTS) + 1)]
     ks = neighbour_counts(n)
     tree = cKDTree(v)
-    cols = [np.empty(n) for _ in range(3 * len(ks))]
+    cols = [np.empty(n) for _ in range(3 * len(ks) + 1)]
     # Rows in chunks, so the (rows × k × 3) neighbour arrays stay small; each row's
     # values do not depend on the chunking.
     for lo in range(0, n, _CHUNK):
@@ -189,14 +210,99 @@ def point_features(v: NDArray[np.float64], normals: NDArray[np.float64]) -> list
         # The job's threads split the queries; the neighbours are exact whatever the count.
         dist, idx = tree.query(v[lo:hi], k=max(ks) + 1, workers=job_threads())
         vc, nc = v[lo:hi], normals[lo:hi]
+        nb = idx[:, 1:]
+        # Per neighbour: its position along the row's normal, and the normals' dot.
+        along = np.einsum("ikc,ic->ik", v[nb], nc)
+        dots = np.einsum("ikc,ic->ik", normals[nb], nc)
+        own = (vc * nc).sum(axis=1)
+        mean_along = np.cumsum(along, axis=1)
+        mean_abs_dot = np.cumsum(np.abs(dots), axis=1)
         for j, k in enumerate(ks):
-            nb = idx[:, 1:k + 1]
-            d = ((vc - v[nb].mean(axis=1)) * nc).sum(axis=1)
-            var = 1.0 - np.abs(np.einsum("ikc,ic->ik", normals[nb], nc)).mean(axis=1)
+            d = own - mean_along[:, k - 1] / k
             cols[3 * j][lo:hi] = d
             cols[3 * j + 1][lo:hi] = d / (dist[:, k] + 1e-12)
-            cols[3 * j + 2][lo:hi] = var
+            cols[3 * j + 2][lo:hi] = 1.0 - mean_abs_dot[:, k - 1] / k
+        # Thickness: the nearest opposite-facing neighbour behind the tangent plane,
+        # measured along -n; the largest neighbourhood's radius when there is none.
+        depth = own[:, None] - along
+        opposite = (dots < -0.5) & (depth > 0)
+        cols[-1][lo:hi] = np.minimum(np.where(opposite, depth, np.inf).min(axis=1), dist[:, -1])
     return cols
+
+
+@nb.njit(cache=True)
+def _splat_seen(v, normals, dirs, rights, ups, pixel, size, radius, slack, max_tan):
+    """``(n, views)`` bool: point i faces view j's camera (``dirs[j]`` points from the
+    centre to it) and is no deeper than ``slack`` pixels behind the front-most splat at
+    its pixel. Every point is splatted as a small piece of its tangent plane (a surfel)
+    over the (2·radius + 1)² pixels around its own, its depth at each pixel centre
+    following the plane (slope clamped at grazing angles)."""
+    n, m = v.shape[0], dirs.shape[0]
+    seen = np.zeros((n, m), dtype=np.bool_)
+    half = size / 2.0
+    buf = np.empty((size, size))
+    xs = np.empty(n)
+    ys = np.empty(n)
+    depth = np.empty(n)
+    for j in range(m):
+        buf[:, :] = -np.inf
+        for i in range(n):
+            x = (v[i, 0] * rights[j, 0] + v[i, 1] * rights[j, 1] + v[i, 2] * rights[j, 2]) / pixel
+            y = (v[i, 0] * ups[j, 0] + v[i, 1] * ups[j, 1] + v[i, 2] * ups[j, 2]) / pixel
+            z = (v[i, 0] * dirs[j, 0] + v[i, 1] * dirs[j, 1] + v[i, 2] * dirs[j, 2]) / pixel
+            xs[i], ys[i], depth[i] = x + half, y + half, z
+            c = np.int64(np.floor(x + half))
+            r = np.int64(np.floor(y + half))
+            for rr in range(max(0, r - radius), min(size, r + radius + 1)):
+                for cc in range(max(0, c - radius), min(size, c + radius + 1)):
+                    if z > buf[rr, cc]:
+                        buf[rr, cc] = z
+        for i in range(n):
+            facing = (normals[i, 0] * dirs[j, 0] + normals[i, 1] * dirs[j, 1]
+                      + normals[i, 2] * dirs[j, 2])
+            if facing <= 0:
+                continue
+            c = min(size - 1, max(0, np.int64(np.floor(xs[i]))))
+            r = min(size - 1, max(0, np.int64(np.floor(ys[i]))))
+            # The point's own surface rises by up to (radius + 1) · tan(angle) pixels
+            # across a splat: that much is not occlusion.
+            tan = min(np.sqrt(max(0.0, 1.0 - facing * facing)) / facing, max_tan)
+            if depth[i] >= buf[r, c] - slack - (radius + 1) * tan:
+                seen[i, j] = True
+    return seen
+
+
+def splat_visibility(v: NDArray[np.float64], normals: NDArray[np.float64]) -> list[NDArray]:
+    """Visibility of points ``v`` (canonical frame) with unit ``normals`` from
+    :data:`SPLAT_VIEWS` orthographic views of the view sphere
+    (:func:`workers.render.views.sphere_views`), by a point-splat depth buffer instead
+    of ray casting, so it needs no faces: the fraction of views that see a point, the
+    same for the views in front (z > 0) and above (y > 0), and the mean max(0, n·d)
+    over the views that see it. The pixel is the median distance to the
+    :data:`SPLAT_NEIGHBOUR`-th neighbour (so the splats close the gaps between points
+    whatever their count)."""
+    from scipy.spatial import cKDTree
+
+    from workers.config import job_threads
+    from workers.render.views import sphere_views, view_basis
+
+    n = len(v)
+    if n <= SPLAT_NEIGHBOUR:
+        return [np.ones(n), np.ones(n), np.ones(n), np.ones(n)]
+    dist = cKDTree(v).query(v, k=SPLAT_NEIGHBOUR + 1, workers=job_threads())[0][:, -1]
+    extent = float(np.linalg.norm(v, axis=1).max())
+    pixel = max(float(np.median(dist)), 2.0 * extent / _SPLAT_MAX_PIXELS, 1e-9)
+    size = int(np.ceil(2.0 * extent / pixel)) + 2
+    basis = [view_basis(az, el, "y") for az, el in sphere_views(SPLAT_VIEWS)]
+    dirs, rights, ups = (np.ascontiguousarray([b[i] for b in basis]) for i in range(3))
+    seen = _splat_seen(np.ascontiguousarray(v), np.ascontiguousarray(normals), dirs, rights,
+                       ups, pixel, size, SPLAT_RADIUS, SPLAT_SLACK, SPLAT_MAX_TAN)
+    seen = seen.astype(np.float64)
+    front, top = dirs[:, 2] > 0, dirs[:, 1] > 0
+    count = seen.sum(axis=1)
+    frontal = (seen * np.clip(normals @ dirs.T, 0.0, 1.0)).sum(axis=1)
+    return [count / len(dirs), seen[:, front].mean(axis=1), seen[:, top].mean(axis=1),
+            np.divide(frontal, count, out=np.zeros(n), where=count > 0)]
 
 
 def _position_normal(v: NDArray[np.float64], normals: NDArray[np.float64],
@@ -217,7 +323,8 @@ def point_rows(points: ArrayLike, normals: ArrayLike, up: ArrayLike = (0, 1, 0),
     nrm = np.asarray(normals, dtype=np.float64) @ rot.T
     nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     out = np.full((len(v), len(FEATURE_NAMES)), np.nan, dtype=np.float32)
-    cols = _position_normal(v, nrm, np.ones(len(v))) + point_features(v, nrm)
+    cols = (_position_normal(v, nrm, np.ones(len(v))) + point_features(v, nrm)
+            + splat_visibility(v, nrm))
     out[:, list(POINT_COLUMNS)] = np.stack(cols, axis=1)
     return out
 
@@ -263,6 +370,7 @@ def vertex_features(
     thick = _thickness(renderer, v, normals)
     cols += [thick, laplacian_smooth(thick, adjacency, 8)]
     cols += point_features(v, normals)
+    cols += splat_visibility(v, normals)
     out = np.stack(cols, axis=1).astype(np.float32)
     assert out.shape[1] == len(FEATURE_NAMES)
     return out

@@ -100,6 +100,15 @@ def _target(time_: np.ndarray, kind: str) -> np.ndarray:
     raise ValueError(f"unknown target {kind!r}")
 
 
+def _rank(values: np.ndarray) -> np.ndarray:
+    """Rank within the set over its finite values, in (0, 1]; NaN stays NaN."""
+    out = np.full(len(values), np.nan)
+    ok = np.isfinite(values)
+    if ok.any():
+        out[ok] = rankdata(values[ok]) / ok.sum()
+    return out
+
+
 def run(cfg: dict, meshes, points, adjacency) -> list[str]:
     from sklearn.ensemble import HistGradientBoostingRegressor
     from threadpoolctl import threadpool_limits
@@ -121,8 +130,7 @@ def run(cfg: dict, meshes, points, adjacency) -> list[str]:
     chosen += [(p, cfg["points"]) for p in points] if cfg.get("points", 0) > 0 else []
     def matrix(p):
         x = p.features[:, cols]
-        extra = [rankdata(p.features[:, FEATURE_NAMES.index(r)], nan_policy="keep") / len(x)
-                 for r in cfg.get("ranks", [])]
+        extra = [_rank(p.features[:, FEATURE_NAMES.index(r)]) for r in cfg.get("ranks", [])]
         return np.column_stack([x, *extra]) if extra else x
 
     for p, weight in chosen:

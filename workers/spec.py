@@ -61,7 +61,8 @@ from workers.segmentation.options import IntegrateSpec
 #: 11: LODs carry an input's normals only when its file had them (writing saliency.glb
 #: had cached computed normals that the LOD then split at every corner): an LOD of
 #: an input without normals is welded, with normals of its own, ``seams_kept`` None;
-#: the segmentation's α-expansion stops when a cycle gains < 10⁻⁴ of the energy).
+#: the segmentation's α-expansion stops when a cycle gains < 10⁻⁴ of the energy;
+#: learned's point-splat visibility and point thickness features, model retrained).
 PIPELINE_VERSION = "11"
 
 

@@ -371,6 +371,33 @@ def main() -> None:
     write_tables(results, mesh_names, a.write)
 
 
+def _header() -> str:
+    """What the tables are and how they were made (the results file's preamble)."""
+    import datetime
+    import os
+
+    from workers.saliency.learned_model import GBT_SETTINGS
+    from workers.saliency.learned_training import POINT_SET_WEIGHT, ROWS_PER_MESH
+
+    return (
+        "# Fidelity to human fixations\n\n"
+        f"Generated {datetime.date.today()} by `benchmarks/fidelity.py "
+        f"{' '.join(sys.argv[1:])}` on the 17 meshes of the Fandos eye-tracking set "
+        f"(`../shared/data/fandos-eyetracking`); {os.cpu_count()} cores, 1-minute load "
+        f"average {os.getloadavg()[0]:.1f} as it was written (\"s / mesh\" is wall time; "
+        "NaN where a map came from `--cache`).\n\n"
+        "`learned (LOO)`: for each mesh a model fitted by the package's `fit` with the "
+        f"shipped settings ({GBT_SETTINGS}; {ROWS_PER_MESH} rows per set, each point set "
+        f"weighing {POINT_SET_WEIGHT:g} meshes) on the 16 other meshes and the point-only "
+        "fixation sets (none of which is one of the 17), never on the mesh it scores; the "
+        "shipped model has seen all 17, so it is not scored. Rotated rows: the mesh "
+        "turned +90° about x with the default `up`/`front` (a wrongly oriented upload), "
+        "and with `up`/`front` rotated with it. CC equals LCC by construction (Pearson is "
+        "invariant to the sum-1 normalisation). The paper methods run with their paper "
+        "defaults. Training settings tried: `benchmarks/results/learned_experiments.md`."
+        "\n\n")
+
+
 def write_tables(results: dict[str, list], mesh_names: list[str], write: str | None) -> None:
     head = ("| method | meshes | mean AUC | min AUC | mean LCC | mean SRCC | mean NSS | "
             "mean CC | mean SIM | mean KLD | s / mesh |")
@@ -392,6 +419,7 @@ def write_tables(results: dict[str, list], mesh_names: list[str], write: str | N
         per_mesh.append(f"| {name} | " + " | ".join(cells) + " |")
     text = "\n".join(out) + "\n\nPer mesh (AUC / LCC):\n\n" + "\n".join(per_mesh) + "\n"
     print(text)
+    text = _header() + text
     if write:
         Path(write).parent.mkdir(parents=True, exist_ok=True)
         Path(write).write_text(text)

@@ -306,7 +306,7 @@ def write_segmentation(base, surface, result: SaliencyResult, spec: ResolvedSpec
     scales = np.asarray(result.scales, dtype=np.float64)
     if scales.ndim != 2 or scales.shape[1] != len(v) or not np.all(np.isfinite(scales)):
         raise ContractError(f"method {chosen.saliency} returned per-scale maps of shape "
-                           f"{scales.shape} (or non-finite), expected (scales, {len(v)})")
+                            f"{scales.shape} (or non-finite), expected (scales, {len(v)})")
     seg = mrf.segment(v, f, scales,
                       mrf.Params(beta=chosen.beta, level=chosen.level))
     stats = region_statistics(seg.salient, np.asarray(result.values, dtype=np.float64), v, f)
@@ -335,7 +335,7 @@ def _checked_values(name: str, result: SaliencyResult, n: int) -> np.ndarray:
         frames = np.asarray(result.per_frame)
         if frames.ndim != 2 or frames.shape[1] != n:
             raise ContractError(f"method {name} returned per-frame maps of shape "
-                               f"{frames.shape}, expected (frames, {n})")
+                                f"{frames.shape}, expected (frames, {n})")
         if not np.all(np.isfinite(frames)):
             raise ContractError(f"method {name} returned non-finite per-frame saliency values")
     return values

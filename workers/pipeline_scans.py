@@ -104,7 +104,7 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
             if values.shape != (len(v),) or not np.isfinite(values).all() or \
                     scales.ndim != 2 or scales.shape[1] != len(v):
                 raise ContractError(f"method {name} returned maps of shapes {values.shape} / "
-                                   f"{scales.shape} (or non-finite) for {len(v)} vertices")
+                                    f"{scales.shape} (or non-finite) for {len(v)} vertices")
             progress(lo + 0.8 * share, f"scan {k + 1}/{len(names)}: segmentation")
             seg = timed("segmentation", mrf.segment, v, f, scales,
                         mrf.Params(beta=spec.segment.beta, level=spec.segment.level))

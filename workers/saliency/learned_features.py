@@ -210,10 +210,10 @@ def point_features(v: NDArray[np.float64], normals: NDArray[np.float64]) -> list
         # The job's threads split the queries; the neighbours are exact whatever the count.
         dist, idx = tree.query(v[lo:hi], k=max(ks) + 1, workers=job_threads())
         vc, nc = v[lo:hi], normals[lo:hi]
-        nb = idx[:, 1:]
+        nbr = idx[:, 1:]
         # Per neighbour: its position along the row's normal, and the normals' dot.
-        along = np.einsum("ikc,ic->ik", v[nb], nc)
-        dots = np.einsum("ikc,ic->ik", normals[nb], nc)
+        along = np.einsum("ikc,ic->ik", v[nbr], nc)
+        dots = np.einsum("ikc,ic->ik", normals[nbr], nc)
         own = (vc * nc).sum(axis=1)
         mean_along = np.cumsum(along, axis=1)
         mean_abs_dot = np.cumsum(np.abs(dots), axis=1)

@@ -22,7 +22,11 @@ A configuration is a JSON object; keys (defaults = the shipped settings):
 - ``ranks``: feature names whose rank within each set (over all its rows, NaN kept)
   is added as a column;
 - ``loss``: shorthand for ``gbt.loss`` (e.g. ``poisson``);
-- ``posts``: umbrella-smoothing iterations of the predicted map tried after the fit.
+- ``posts``: umbrella-smoothing iterations of the predicted map tried after the fit;
+- ``seeds``: ``random_state`` values; the map is the mean of the models fitted with
+  each (with ``max_features`` < 1 they differ in the features their splits see), which
+  a model file could store as one set of trees (the k models' trees, leaves scaled by
+  1/k, the mean of their baselines).
 
 Every run appends its rows to ``benchmarks/out/learned-experiments.log``;
 ``benchmarks/results/learned_experiments.md`` is the curated log.
@@ -145,11 +149,15 @@ def run(cfg: dict, meshes, points, adjacency) -> list[str]:
     scores: dict[int, list] = {}
     for held in meshes:
         train = [v for k, v in sets.items() if k != held.name]
-        est = HistGradientBoostingRegressor(**settings)
-        with threadpool_limits(1):
-            est.fit(np.concatenate([t[0] for t in train]), np.concatenate([t[1] for t in train]),
-                    sample_weight=np.concatenate([t[2] for t in train]))
-        raw = est.predict(matrix(held).astype(np.float64))
+        raw = 0.0
+        seeds = cfg.get("seeds", [settings["random_state"]])
+        for seed in seeds:
+            est = HistGradientBoostingRegressor(**{**settings, "random_state": seed})
+            with threadpool_limits(1):
+                est.fit(np.concatenate([t[0] for t in train]),
+                        np.concatenate([t[1] for t in train]),
+                        sample_weight=np.concatenate([t[2] for t in train]))
+            raw = raw + est.predict(matrix(held).astype(np.float64)) / len(seeds)
         for post in cfg.get("posts", [0]):
             s = laplacian_smooth(raw, adjacency[held.name], post) if post else raw
             sv = s[held.vertices]

@@ -7,8 +7,8 @@ to about 1M. Each timing is ``learned``'s whole ``compute`` (QEM proxy, features
 trees, map back) with the shipped model, median of ``--repeats`` runs in a fresh
 process per mesh (peak RSS is that process's, mesh loading included).
 
-CPU seconds (process time, all threads) are reported beside wall seconds: on a shared,
-loaded machine the wall time measures the other tenants as much as the method.
+CPU seconds (process time, all threads) are reported beside wall seconds: wall time
+also counts whatever else runs on the machine, CPU time only the method.
 
 Proxy fidelity: Pearson correlation of the default map (a ~20K-vertex proxy) with the
 unapproximated map (``proxy_vertices`` above the mesh's size: features on every vertex).

@@ -96,8 +96,8 @@ def greedy_order():
 
 def interleaved(fns: dict, repeats: int) -> dict:
     """Median time of each callable over ``repeats`` rounds, one call of each per
-    round, so that the shared machine's drift (±20 % over minutes) falls on all
-    of them alike rather than on whichever ran last."""
+    round, so that a drift in the machine's speed falls on all of them alike rather
+    than on whichever ran last."""
     times: dict = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():

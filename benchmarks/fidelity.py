@@ -64,6 +64,7 @@ from scipy.stats import rankdata
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.machine import machine_load  # noqa: E402
 from workers.geometry import mean_curvature, minmax_normalise  # noqa: E402
 from workers.mesh.repair import prepare_surface  # noqa: E402
 from workers.metrics.saliency_agreement import normalise_map  # noqa: E402
@@ -374,7 +375,6 @@ def main() -> None:
 def _header() -> str:
     """What the tables are and how they were made (the results file's preamble)."""
     import datetime
-    import os
 
     from workers.saliency.learned_model import GBT_SETTINGS
     from workers.saliency.learned_training import POINT_SET_WEIGHT, ROWS_PER_MESH
@@ -383,8 +383,8 @@ def _header() -> str:
         "# Fidelity to human fixations\n\n"
         f"Generated {datetime.date.today()} by `benchmarks/fidelity.py "
         f"{' '.join(sys.argv[1:])}` on the 17 meshes of the Fandos eye-tracking set "
-        f"(`../shared/data/fandos-eyetracking`); {os.cpu_count()} cores, 1-minute load "
-        f"average {os.getloadavg()[0]:.1f} as it was written (\"s / mesh\" is wall time; "
+        f"(`../shared/data/fandos-eyetracking`); {machine_load()} as it was written "
+        "(\"s / mesh\" is wall time; "
         "NaN where a map came from `--cache`).\n\n"
         "`learned (LOO)`: for each mesh a model fitted by the package's `fit` with the "
         f"shipped settings ({GBT_SETTINGS}; {ROWS_PER_MESH} rows per set, each point set "

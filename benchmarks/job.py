@@ -46,6 +46,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.machine import machine_load  # noqa: E402
+
 OUT = ROOT / "benchmarks" / "out"
 MESHES = OUT / "job_meshes"
 RUNS = OUT / "job_runs.json"
@@ -351,12 +355,11 @@ def _fmt(x, nd=2):
 
 def table(runs: dict) -> str:
     lines = []
-    cores = os.cpu_count()
     lines.append("# The default job, stage by stage (benchmarks/job.py)\n")
     lines.append(f"`salience run MESH --lod 0.1 -o out/` (method {METHOD}, simplifier "
                  "saliency_weighted, thumbnails on), a fresh process per run; "
-                 f"{cores} cores, 1-minute load average {os.getloadavg()[0]:.1f} when this "
-                 "table was written (other work on the machine makes timings noisy). "
+                 f"{machine_load()} when this table was written (other work on the "
+                 "machine makes timings noisy). "
                  "Meshes: igea (269K faces), its fast-simplification decimation (100K), "
                  "trimesh subdivision once (1.07M) and twice (4.3M). Seconds from "
                  "report.json; peak RSS of the CLI process. *peer*: fast-simplification alone "

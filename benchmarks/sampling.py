@@ -21,7 +21,6 @@ Usage: ``.venv/bin/python benchmarks/sampling.py [--repeats 3] [--write]``
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -33,6 +32,7 @@ import trimesh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.machine import machine_load  # noqa: E402
 from benchmarks.smoothing import MESHES, learned_map, load  # noqa: E402
 
 POINTS = 20_000
@@ -120,8 +120,7 @@ def render(rows: list[dict], speed: dict, command: str) -> str:
         "## Speed: 100K samples on 100K vertices",
         "",
         "CPU s is this process's CPU time over all its threads; wall times include what",
-        f"else ran on the machine (1-minute load average {os.getloadavg()[0]:.1f} on "
-        f"{os.cpu_count()} cores as this table was written).",
+        f"else ran on the machine ({machine_load()} as this table was written).",
         "",
         "| mesh | vertices | ours median s | runs s | CPU s | points | peer "
         "`trimesh.sample.sample_surface_even` median s | runs s | peer points "

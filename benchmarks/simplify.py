@@ -60,6 +60,7 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.machine import machine_load  # noqa: E402
 from workers.config import job_threads  # noqa: E402
 from workers.mesh.repair import prepare_surface  # noqa: E402
 from workers.metrics import error_report  # noqa: E402
@@ -216,11 +217,6 @@ class Report:
     def __call__(self, line: str = "") -> None:
         print(line, flush=True)
         self.lines.append(line)
-
-
-def machine_load() -> str:
-    one, five, _ = os.getloadavg()
-    return f"load average {one:.1f} (1 min) / {five:.1f} (5 min) on {os.cpu_count()} cores"
 
 
 def main() -> None:

@@ -26,7 +26,6 @@ Usage: ``.venv/bin/python benchmarks/smoothing.py [--repeats 3] [--write]``
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -39,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.fidelity import _shared_data  # noqa: E402
+from benchmarks.machine import machine_load  # noqa: E402
 
 DATA = _shared_data()
 MESHES = {
@@ -177,8 +177,7 @@ def render(rows: list[dict], speed: dict, command: str) -> str:
         "## Speed at 100K vertices",
         "",
         "CPU s is this process's CPU time over all its threads; wall times include what",
-        f"else ran on the machine (1-minute load average {os.getloadavg()[0]:.1f} on "
-        f"{os.cpu_count()} cores as this table was written).",
+        f"else ran on the machine ({machine_load()} as this table was written).",
         "",
         "| mesh | vertices | guided solve (CG, assembly incl.) median s | runs s | CPU s "
         "| peer: SuperLU factorisation of the same system median s | runs s "

@@ -391,6 +391,16 @@ def _register_faces(vertices, faces, lo, h, dims):
     return start, ids, cmin
 
 
+@nb.njit(cache=True, inline="always")
+def _in_frame(vertices, a, px, py, pz, ux, uy, uz, wx, wy, wz, nx, ny, nz):
+    """Vertex ``a`` in the local frame at (px, py, pz) with axes u, w, n."""
+    dx = vertices[a, 0] - px
+    dy = vertices[a, 1] - py
+    dz = vertices[a, 2] - pz
+    return (dx * ux + dy * uy + dz * uz, dx * wx + dy * wy + dz * wz,
+            dx * nx + dy * ny + dz * nz)
+
+
 @nb.njit(cache=True, nogil=True)
 def _raster_height_rows(
     vertices, faces, centres, normals, e1, e2, radii, grid, index, ncells,
@@ -425,28 +435,15 @@ def _raster_height_rows(
                             or max(cmin[f, 2], qz0) != cz
                         ):
                             continue
-                        a0, a1, a2 = faces[f, 0], faces[f, 1], faces[f, 2]
-                        dx = vertices[a0, 0] - px
-                        dy = vertices[a0, 1] - py
-                        dz = vertices[a0, 2] - pz
-                        x0 = dx * ux + dy * uy + dz * uz
-                        y0 = dx * wx + dy * wy + dz * wz
-                        z0 = dx * nx + dy * ny + dz * nz
-                        dx = vertices[a1, 0] - px
-                        dy = vertices[a1, 1] - py
-                        dz = vertices[a1, 2] - pz
-                        x1 = dx * ux + dy * uy + dz * uz
-                        y1 = dx * wx + dy * wy + dz * wz
-                        z1 = dx * nx + dy * ny + dz * nz
+                        x0, y0, z0 = _in_frame(vertices, faces[f, 0], px, py, pz,
+                                               ux, uy, uz, wx, wy, wz, nx, ny, nz)
+                        x1, y1, z1 = _in_frame(vertices, faces[f, 1], px, py, pz,
+                                               ux, uy, uz, wx, wy, wz, nx, ny, nz)
                         xmin, xmax = min(x0, x1), max(x0, x1)
                         ymin, ymax = min(y0, y1), max(y0, y1)
                         zmin, zmax = min(z0, z1), max(z0, z1)
-                        dx = vertices[a2, 0] - px
-                        dy = vertices[a2, 1] - py
-                        dz = vertices[a2, 2] - pz
-                        x2 = dx * ux + dy * uy + dz * uz
-                        y2 = dx * wx + dy * wy + dz * wz
-                        z2 = dx * nx + dy * ny + dz * nz
+                        x2, y2, z2 = _in_frame(vertices, faces[f, 2], px, py, pz,
+                                               ux, uy, uz, wx, wy, wz, nx, ny, nz)
                         xmin, xmax = min(xmin, x2), max(xmax, x2)
                         ymin, ymax = min(ymin, y2), max(ymax, y2)
                         zmin, zmax = min(zmin, z2), max(zmax, z2)

@@ -171,6 +171,21 @@ def require_scaleout() -> None:
         pytest.skip(reason)
 
 
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.scaleout)])
+def job_store(request, tmp_path):
+    """A fresh job store with its schema, once on SQLite and once on PostgreSQL."""
+    from workers.store.jobstore import JobStore
+
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path / 'jobs.sqlite3'}"
+    else:
+        url = request.getfixturevalue("postgres_database")
+    store = JobStore(url)
+    store.create_schema()
+    yield store
+    store.dispose()
+
+
 @pytest.fixture()
 def postgres_database() -> Iterator[str]:
     """A fresh PostgreSQL database, dropped afterwards."""

@@ -19,16 +19,9 @@ from workers.store.jobstore import JobStore, jobs
 DAY = 86400.0
 
 
-@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.scaleout)])
-def stores(request, tmp_path):
-    if request.param == "sqlite":
-        url = f"sqlite:///{tmp_path / 'jobs.sqlite3'}"
-    else:
-        url = request.getfixturevalue("postgres_database")
-    store = JobStore(url)
-    store.create_schema()
-    yield store, BlobStore(tmp_path / "data")
-    store.dispose()
+@pytest.fixture()
+def stores(job_store, tmp_path):
+    return job_store, BlobStore(tmp_path / "data")
 
 
 def _upload(blobs: BlobStore, content: bytes) -> str:

@@ -19,16 +19,9 @@ from workers.webhooks.policy import CallbackPolicy, CallbackRefused, resolve_all
 from workers.webhooks.schedule import RetrySchedule, retryable
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
-def store(request, tmp_path) -> JobStore:
-    if request.param == "sqlite":
-        url = f"sqlite:///{tmp_path / 'jobs.sqlite3'}"
-    else:
-        url = request.getfixturevalue("postgres_database")
-    s = JobStore(url)
-    s.create_schema()
-    yield s
-    s.dispose()
+@pytest.fixture()
+def store(job_store) -> JobStore:
+    return job_store
 
 
 def _record(owner="owner-a", callback=None, **extra) -> dict:
@@ -118,22 +111,31 @@ def test_retention_deletes_a_jobs_deliveries_and_keys(store):
     assert created
 
 
+def _at_once(n: int, fn) -> None:
+    """Call ``fn`` on ``n`` threads released together by one barrier; wait for all."""
+    barrier = threading.Barrier(n)
+
+    def run():
+        barrier.wait()
+        fn()
+
+    threads = [threading.Thread(target=run) for _ in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+
 def test_idempotency_key_races_make_one_job(store):
     results, errors = [], []
-    barrier = threading.Barrier(20)
 
     def go():
-        barrier.wait()
         try:
             results.append(store.submit(_record(), idempotency=("same", "fp")))
         except Exception as exc:  # pragma: no cover - shown by the assertion
             errors.append(exc)
 
-    threads = [threading.Thread(target=go) for _ in range(20)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    _at_once(20, go)
     assert not errors, errors
     assert sum(created for _, created in results) == 1
     assert len({job["id"] for job, _ in results}) == 1
@@ -155,20 +157,14 @@ def test_an_expired_key_is_taken_over(store):
 
 def test_the_active_cap_holds_under_concurrent_submissions(store):
     ok, refused = [], []
-    barrier = threading.Barrier(12)
 
     def go():
-        barrier.wait()
         try:
             ok.append(store.submit(_record(), max_active=3)[0]["id"])
         except submission.ActiveLimitReached as exc:
             refused.append(exc)
 
-    threads = [threading.Thread(target=go) for _ in range(12)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    _at_once(12, go)
     assert len(ok) == 3 and len(refused) == 9
     assert all(e.limit == 3 and e.active == 3 for e in refused)
     store.submit(_record(owner="owner-b"), max_active=3)  # another owner is unaffected

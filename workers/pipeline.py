@@ -29,7 +29,7 @@ from workers.mesh.load import load_mesh
 from workers.mesh.repair import prepare_surface
 from workers.pipeline_lods import build_animated_lods, build_lods
 from workers.progress import Progress, StageTimer, null_progress, scaled
-from workers.saliency import ContractError, Method, SaliencyResult
+from workers.saliency import ContractError, Method, SaliencyResult, map_summary
 from workers.saliency import get as get_method
 from workers.spec import PIPELINE_VERSION, ResolvedSpec
 
@@ -235,7 +235,7 @@ def run_pipeline(
             name: {
                 # (An animation job's are of the welded surface's vertices, a static
                 # job's of the input's, as they have always been.)
-                **_summary(on_surface[name] if anim else saliency[name]),
+                **map_summary(on_surface[name] if anim else saliency[name]),
                 "reference": chosen[name].reference,
                 **results[name].notes,
                 **({"computed_on": "frame 0"} if anim and not chosen[name].animated else {}),
@@ -339,11 +339,6 @@ def _checked_values(name: str, result: SaliencyResult, n: int) -> np.ndarray:
         if not np.all(np.isfinite(frames)):
             raise ContractError(f"method {name} returned non-finite per-frame saliency values")
     return values
-
-
-def _summary(values: np.ndarray) -> dict:
-    return {"min": float(values.min()), "max": float(values.max()),
-            "mean": float(values.mean()), "p95": float(np.percentile(values, 95))}
 
 
 def _write_animation_glb(anim, colour_values: np.ndarray, spec: ResolvedSpec, path: Path) -> None:

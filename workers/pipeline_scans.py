@@ -16,16 +16,14 @@ from __future__ import annotations
 
 import json
 import platform
-import time
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from workers import zipsafe
 from workers.mesh.errors import MeshError
-from workers.progress import Progress, null_progress, scaled
-from workers.saliency import ContractError
+from workers.progress import Progress, StageTimer, null_progress, scaled
+from workers.saliency import ContractError, map_summary
 from workers.saliency import get as get_method
 from workers.spec import PIPELINE_VERSION, ResolvedSpec
 
@@ -68,15 +66,7 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
                         "scans (several files, or one zip of them); the input is one mesh")
     name = spec.segment.saliency
     method = get_method(name)
-    seconds: dict[str, float] = defaultdict(float)
-
-    def timed(stage, fn, *args):
-        t0 = time.perf_counter()
-        try:
-            return fn(*args)
-        finally:
-            seconds[stage] += time.perf_counter() - t0
-
+    timer = StageTimer()
     progress(0.0, "load")
     scans, per_scan = [], []
     with MeshArchive(input_path, "scan") as archive:
@@ -89,14 +79,17 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
         for k in range(len(names)):
             lo = k * share
             progress(lo, f"scan {k + 1}/{len(names)}")
-            loaded = timed("load", archive.load, k)
+            with timer.stage("load"):
+                loaded = archive.load(k)
             try:
-                surface = timed("repair", prepare_surface, loaded.input)
+                with timer.stage("repair"):
+                    surface = prepare_surface(loaded.input)
             except MeshError as exc:
                 raise MeshError(exc.code, f"scan {k} ({names[k]!r}): {exc.message}") from None
             mesh = surface.mesh
             sub = scaled(progress, lo, lo + 0.8 * share, prefix=f"scan {k + 1}: {name}: ")
-            result = timed(name, method.compute_scales, mesh, spec.params(name), sub)
+            with timer.stage(name):
+                result = method.compute_scales(mesh, spec.params(name), sub)
             v = np.asarray(mesh.vertices, dtype=np.float64)
             f = np.asarray(mesh.faces, dtype=np.int64)
             values = np.clip(np.asarray(result.values, dtype=np.float64), 0.0, 1.0)
@@ -106,8 +99,9 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
                 raise ContractError(f"method {name} returned maps of shapes {values.shape} / "
                                     f"{scales.shape} (or non-finite) for {len(v)} vertices")
             progress(lo + 0.8 * share, f"scan {k + 1}/{len(names)}: segmentation")
-            seg = timed("segmentation", mrf.segment, v, f, scales,
-                        mrf.Params(beta=spec.segment.beta, level=spec.segment.level))
+            with timer.stage("segmentation"):
+                seg = mrf.segment(v, f, scales,
+                                  mrf.Params(beta=spec.segment.beta, level=spec.segment.level))
             regions = region_statistics(seg.salient, values, v, f, max_listed=0)
             scans.append(integration.Scan(v, f, seg.salient, values))
             per_scan.append({
@@ -131,19 +125,18 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
     progress(1.0 - _INTEGRATE - _EXPORT, "integration")
     steps: list[dict] = []
     try:
-        merged = timed("integration", integration.integrate, scans, spec.integrate, steps)
+        with timer.stage("integration"):
+            merged = integration.integrate(scans, spec.integrate, steps)
     except integration.IntegrationError as exc:
         raise MeshError("scan_integration", str(exc)) from None
     progress(1.0 - _EXPORT, "export")
-    t0 = time.perf_counter()
-    integration.write_ply(merged, out / "integrated.ply")
-    export_points_glb(merged.points, merged.normals, {name: merged.saliency}, name,
-                      spec.colormap, out / "integrated.glb",
-                      flags={"_SALIENT": merged.salient},
-                      extras={"integration": {"saliency": name, "scans": names}})
-    seconds["export"] += time.perf_counter() - t0
-    timings = {stage: round(s, 6) for stage, s in seconds.items()}
-    values = merged.saliency
+    with timer.stage("export"):
+        integration.write_ply(merged, out / "integrated.ply")
+        export_points_glb(merged.points, merged.normals, {name: merged.saliency}, name,
+                          spec.colormap, out / "integrated.glb",
+                          flags={"_SALIENT": merged.salient},
+                          extras={"integration": {"saliency": name, "scans": names}})
+    timings = timer.timings
     stats = {
         "scans": per_scan,
         "points": int(len(merged.points)),
@@ -156,10 +149,7 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
         "input": {"path": Path(input_path).name, "format": input_format, "scans": names},
         "spec": spec.model_dump(mode="json", exclude={"callback"}),
         "stats": stats,
-        "saliency": {name: {"min": float(values.min()), "max": float(values.max()),
-                            "mean": float(values.mean()),
-                            "p95": float(np.percentile(values, 95)),
-                            "reference": method.reference}},
+        "saliency": {name: {**map_summary(merged.saliency), "reference": method.reference}},
         "integration": {"saliency": name, "params": spec.integrate.model_dump(),
                         "segment": spec.segment.model_dump(), "steps": steps},
         "lods": [],

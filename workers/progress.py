@@ -24,10 +24,12 @@ def scaled(progress: Progress, start: float, end: float, prefix: str = "") -> Pr
 
 
 class StageTimer:
-    """Wall-clock seconds of a job's named stages (``report.json``'s ``timings_s``)."""
+    """Wall-clock seconds of a job's named stages (``report.json``'s ``timings_s``); a
+    stage entered more than once (one per scan of an integration job) adds up."""
 
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}
+        self._seconds: dict[str, float] = {}
 
     @contextmanager
     def stage(self, name: str):
@@ -35,4 +37,6 @@ class StageTimer:
         try:
             yield
         finally:
-            self.timings[name] = round(time.perf_counter() - t0, 6)
+            total = self._seconds.get(name, 0.0) + time.perf_counter() - t0
+            self._seconds[name] = total
+            self.timings[name] = round(total, 6)

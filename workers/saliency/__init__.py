@@ -125,6 +125,12 @@ get = _registry.get
 find = _registry.find
 
 
+def map_summary(values: np.ndarray) -> dict:
+    """A map's min, max, mean and 95th percentile, as ``report.json`` lists them."""
+    return {"min": float(values.min()), "max": float(values.max()),
+            "mean": float(values.mean()), "p95": float(np.percentile(values, 95))}
+
+
 def surface_arrays(mesh, method: str) -> tuple[np.ndarray, np.ndarray]:
     """``mesh``'s vertices (float64) and triangles (int64), or a coded error saying why
     the method cannot run on it.

@@ -187,11 +187,7 @@ def export_points_glb(
     if colour_by not in saliency:
         raise ValueError(f"colour_by {colour_by!r} is not one of {sorted(saliency)}")
     colormaps.lut(colormap)
-    unit = np.array(normals, dtype=np.float64).reshape(n, 3)
-    length = np.linalg.norm(unit, axis=1)
-    bad = ~np.isfinite(length) | (length < 1e-12)
-    unit[bad] = (0.0, 0.0, 1.0)
-    unit[~bad] /= length[~bad, None]
+    unit = _unit_or_z(np.asarray(normals, dtype=np.float64).reshape(n, 3))
     values = {name: _checked_values(name, v, n) for name, v in saliency.items()}
     b = BufferBuilder()
     attributes = {
@@ -282,6 +278,17 @@ def _checked_values(name: str, values: np.ndarray, n: int) -> np.ndarray:
     return np.clip(v, 0.0, 1.0).astype(np.float32)
 
 
+def _unit_or_z(normals: np.ndarray) -> np.ndarray:
+    """Each normal scaled to unit length, +Z where it has none (zero or non-finite):
+    glTF requires every NORMAL to be unit length. A new array."""
+    out = np.array(normals, dtype=np.float64)
+    length = np.linalg.norm(out, axis=1)
+    bad = ~np.isfinite(length) | (length < 1e-12)
+    out[bad] = (0.0, 0.0, 1.0)
+    out[~bad] /= length[~bad, None]
+    return out
+
+
 def _export_copy(input_mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """A mesh sharing the input's geometry and material but none of its colours, with
     the input's own normals (trimesh keeps a file's in its cache) or else trimesh's
@@ -292,10 +299,7 @@ def _export_copy(input_mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     normals = np.array(
         own if own is not None
         else angle_weighted_normals(input_mesh.vertices, input_mesh.faces), dtype=np.float64)
-    length = np.linalg.norm(normals, axis=1)
-    bad = ~np.isfinite(length) | (length < 1e-12)
-    normals[bad] = (0.0, 0.0, 1.0)
-    normals[~bad] /= length[~bad, None]
+    normals = _unit_or_z(normals)
 
     visual = input_mesh.visual
     if isinstance(visual, trimesh.visual.TextureVisuals):

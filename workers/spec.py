@@ -490,10 +490,14 @@ def _check_integrate(spec: JobSpec, resolved: dict[str, dict[str, Any]], color_b
                         f"{', '.join(resolved)}")
     if driver in resolved and find_method(driver).compute_scales is None:
         # (a driver that is not requested is refused by _resolve_segment)
-        scaled = sorted(n for n, m in methods().items() if m.compute_scales is not None)
         raise SpecError("integrate", f"scan integration segments each scan by a multi-scale "
                         f"method's per-scale maps, and {driver!r} has none; ask for one of "
-                        f"{', '.join(scaled)} in methods")
+                        f"{', '.join(_multi_scale_methods())} in methods")
+
+
+def _multi_scale_methods() -> list[str]:
+    """The registered methods with per-scale maps (``compute_scales``), by name."""
+    return sorted(n for n, m in methods().items() if m.compute_scales is not None)
 
 
 def _resolve_driver(field: str, option: SmoothSpec | SampleSpec | None,
@@ -526,11 +530,10 @@ def _resolve_segment(
             "add it to methods",
         )
     if find_method(driver).compute_scales is None:
-        scaled = sorted(n for n, m in methods().items() if m.compute_scales is not None)
         raise SpecError(
             "segment.saliency",
             f"{driver!r} has no per-scale maps to segment; multi-scale methods: "
-            f"{', '.join(scaled)}",
+            f"{', '.join(_multi_scale_methods())}",
         )
     return ResolvedSegment(saliency=driver, beta=spec.segment.beta, level=spec.segment.level)
 

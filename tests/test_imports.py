@@ -103,3 +103,12 @@ def test_no_import_cycles_in_service_and_workers():
     graph = import_graph()
     assert _cycles(graph) == []
     graphlib.TopologicalSorter(graph).prepare()  # raises CycleError on any cycle
+
+
+def test_trimesh_checks_its_caches_with_xxhash():
+    """trimesh hashes whole arrays to verify its caches; without ``xxhash`` (a
+    dependency of the project for that reason) it falls back to hashlib's blake2b,
+    which costs a large share of a million-face export."""
+    import trimesh.caching
+
+    assert trimesh.caching.hash_fast is not trimesh.caching.hash_fallback

@@ -339,6 +339,23 @@ def test_depth_test_on_a_vertex_subset_sees_the_same_vertices():
     assert np.array_equal(part[others], by_faces[others])  # the rest: by their faces only
 
 
+def test_visible_sum_is_the_map_summed_over_the_visible_vertices():
+    """The score's sum comes from the depth test's own pass: it equals the map summed
+    over :meth:`visible_vertices`' vertices (of ``tested`` only, when given)."""
+    mesh = sphere(4)
+    r = Renderer(mesh)
+    hits = r.cast(r.camera(30, 10, 32, 32))
+    values = np.random.default_rng(1).random(len(mesh.vertices))
+    seen, total = r.visible_sum(hits, values)
+    assert np.array_equal(seen, r.visible_vertices(hits))
+    assert 0 < seen.sum() < len(seen)
+    assert total == pytest.approx(values[seen].sum(), rel=1e-12)
+    ids = np.flatnonzero(np.random.default_rng(0).random(len(mesh.vertices)) < 0.3)
+    seen, total = r.visible_sum(hits, values, tested=ids)
+    assert total == pytest.approx(values[ids][seen[ids]].sum(), rel=1e-12)
+    assert total < values[r.visible_vertices(hits)].sum()
+
+
 def test_smooth_normals_area_weighted_and_shared_across_seams():
     from workers.geometry import vertex_normals
     from workers.mesh.repair import prepare_surface

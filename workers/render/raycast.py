@@ -67,18 +67,35 @@ class Hits:
 
 
 @nb.njit(cache=True, nogil=True)
-def _depth_test(normalised, normals, ids, seen, depth, axes, s, width, height, radius, slack):
+def _depth_test(normalised, normals, ids, seen, depth, axes, s, width, height, radius, slack,
+                values):
     """Mark in ``seen`` the vertices ``ids`` (used ones) that face the camera
     (``axes[:, 2]``) and project inside the image no deeper than ``depth`` at their
-    pixel plus ``slack`` (see :meth:`Renderer.visible_vertices`)."""
+    pixel plus ``slack`` (see :meth:`Renderer.visible_vertices`); return the sum of
+    ``values`` over the vertices of ``ids`` that are seen afterwards (those marked
+    before the call included), so that a view's score needs no second pass (0 when
+    ``values`` is empty).
+
+    The facing test comes first: it rejects about half of the vertices before their
+    projection and their (scattered) read of the depth image."""
     cx, cy = width / 2.0 - 0.5, height / 2.0 - 0.5
+    a00, a10, a20 = axes[0, 0], axes[1, 0], axes[2, 0]
+    a01, a11, a21 = axes[0, 1], axes[1, 1], axes[2, 1]
+    a02, a12, a22 = axes[0, 2], axes[1, 2], axes[2, 2]
+    add = values.shape[0] > 0
+    total = 0.0
     for j in range(ids.shape[0]):
         i = ids[j]
         if seen[i]:
+            if add:
+                total += values[i]
+            continue
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        if nx * a02 + ny * a12 + nz * a22 <= 0:
             continue
         px, py, pz = normalised[i, 0], normalised[i, 1], normalised[i, 2]
-        x = px * axes[0, 0] + py * axes[1, 0] + pz * axes[2, 0]
-        y = px * axes[0, 1] + py * axes[1, 1] + pz * axes[2, 1]
+        x = px * a00 + py * a10 + pz * a20
+        y = px * a01 + py * a11 + pz * a21
         col = np.int64(np.rint(x / s + cx))
         row = np.int64(np.rint(cy - y / s))
         if col < 0 or col >= width or row < 0 or row >= height:
@@ -86,12 +103,12 @@ def _depth_test(normalised, normals, ids, seen, depth, axes, s, width, height, r
         under = depth[row, col]
         if not np.isfinite(under):
             continue
-        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        if nx * axes[0, 2] + ny * axes[1, 2] + nz * axes[2, 2] <= 0:
-            continue
-        z = px * axes[0, 2] + py * axes[1, 2] + pz * axes[2, 2]
+        z = px * a02 + py * a12 + pz * a22
         if (1.0 - z) * radius <= under + slack:
             seen[i] = True
+            if add:
+                total += values[i]
+    return total
 
 
 @nb.njit(cache=True, nogil=True)
@@ -434,21 +451,31 @@ class Renderer:
         uses are never visible. ``tested`` (sorted ids of used vertices) restricts
         the depth test to those vertices: the test's one pass then visits only them.
         """
+        return self.visible_sum(hits, None, tested, depth_test)[0]
+
+    def visible_sum(self, hits: Hits, values: np.ndarray | None,
+                    tested: np.ndarray | None = None,
+                    depth_test: bool = True) -> tuple[np.ndarray, float]:
+        """:meth:`visible_vertices` and the sum of the per-vertex ``values`` over the
+        visible vertices (of ``tested`` only, when given), from the same pass; the sum
+        is 0 without ``values``."""
         seen = np.zeros(len(self.vertices), dtype=bool)
         seen[self.faces[hits.face[hits.mask]].ravel()] = True
-        if depth_test:
-            cam = hits.camera
-            pos, right, upv = cam.basis
-            axes = np.stack([right, upv, pos], axis=1).astype(np.float32)
-            # One pass over the vertices (projection, pixel, depth and facing tests
-            # fused): the same test as the array expression it replaces, without
-            # its million-row temporaries per view.
-            _depth_test(self._normalised, self.vertex_normals,
-                        self._used_ids if tested is None else tested, seen,
-                        np.ascontiguousarray(hits.depth), axes, float(cam.pixel_size_normalised),
-                        cam.width, cam.height, float(self.frame.radius),
-                        2.0 * float(cam.pixel_size))
-        return seen
+        ids = self._used_ids if tested is None else tested
+        v = np.zeros(0) if values is None else np.asarray(values, dtype=np.float64)
+        if not depth_test:
+            return seen, float(v[ids][seen[ids]].sum()) if len(v) else 0.0
+        cam = hits.camera
+        pos, right, upv = cam.basis
+        axes = np.stack([right, upv, pos], axis=1).astype(np.float32)
+        # One pass over the vertices (facing, projection, pixel and depth tests
+        # fused, and the sum): the same test as the array expression it replaces,
+        # without its million-row temporaries per view.
+        total = _depth_test(self._normalised, self.vertex_normals, ids, seen,
+                            np.ascontiguousarray(hits.depth), axes,
+                            float(cam.pixel_size_normalised), cam.width, cam.height,
+                            float(self.frame.radius), 2.0 * float(cam.pixel_size), v)
+        return seen, float(total)
 
     # ------------------------------------------------------------------ normals
     @property

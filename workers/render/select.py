@@ -109,12 +109,10 @@ def view_saliency(
     # With ``vertices``, only the used ones among them are tested and counted: the
     # depth test and the sum then visit the subset alone, not every vertex.
     tested = None if vertices is None else np.flatnonzero(renderer._used & vertices)
-    counted = s if vertices is None else s[tested]
 
     def score(i: int) -> None:
         hits = renderer.cast(renderer.camera(views[i, 0], views[i, 1], w, h))
-        seen = renderer.visible_vertices(hits, tested=tested)
-        by_vertex[i] = counted[seen if tested is None else seen[tested]].sum()
+        by_vertex[i] = renderer.visible_sum(hits, s, tested=tested)[1]
         m = hits.mask
         corners = s[renderer.faces[hits.face[m]]]
         by_pixel[i] = np.einsum("kj,kj->", hits.barycentric[m].astype(np.float64), corners)

@@ -27,7 +27,7 @@ import numpy as np
 import trimesh
 
 from workers import colormaps
-from workers.mesh.gltf_container import read_glb, write_glb
+from workers.mesh.gltf_container import glb_parts, read_glb
 from workers.mesh.normals import angle_weighted_normals
 
 # trimesh writes every ``mesh.vertex_attributes`` entry as a custom attribute
@@ -119,9 +119,9 @@ def export_saliency_glb(
     glb = trimesh.exchange.gltf.export_glb(
         trimesh.Scene(mesh), include_normals=True, unitize_normals=True
     )
-    gltf, binary = read_glb(glb)
+    gltf, binary = read_glb(memoryview(glb))
     _finish_gltf(gltf, extras)
-    _atomic_write(path, write_glb(gltf, binary))
+    _atomic_write(path, glb_parts(gltf, binary))
 
 
 #: Linear-RGB vertex colours of segmentation.glb (002 Fig. 23: red salient, blue not).
@@ -157,9 +157,9 @@ def export_segmentation_glb(
     glb = trimesh.exchange.gltf.export_glb(
         trimesh.Scene(mesh), include_normals=True, unitize_normals=True
     )
-    gltf, binary = read_glb(glb)
+    gltf, binary = read_glb(memoryview(glb))
     _finish_gltf(gltf, extras)
-    _atomic_write(path, write_glb(gltf, binary))
+    _atomic_write(path, glb_parts(gltf, binary))
 
 
 def export_points_glb(
@@ -211,7 +211,7 @@ def export_points_glb(
     binary = b.finish(gltf)
     if extras is not None:
         gltf["extras"] = {"salience": dict(extras)}
-    _atomic_write(path, write_glb(gltf, binary))
+    _atomic_write(path, glb_parts(gltf, binary))
 
 
 def export_npz(saliency: Mapping[str, np.ndarray], path: str | os.PathLike[str]) -> None:
@@ -349,8 +349,10 @@ def _finish_gltf(gltf: dict[str, Any], extras: Mapping[str, Any] | None) -> None
         gltf.setdefault("extras", {})["salience"] = dict(extras)
 
 
-def _atomic_write(path: str | os.PathLike[str], data: bytes) -> None:
-    _replace_with(path, lambda fh: fh.write(data))
+def _atomic_write(path: str | os.PathLike[str], data) -> None:
+    """``data`` (bytes-like, or a list of them written in order) to ``path``, atomically."""
+    parts = data if isinstance(data, list) else [data]
+    _replace_with(path, lambda fh: [fh.write(part) for part in parts])
 
 
 def _replace_with(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> None:

@@ -76,15 +76,16 @@ def read_glb(data: bytes) -> tuple[dict[str, Any], bytes | None]:
 
     Parameters
     ----------
-    data : bytes
+    data : bytes or memoryview
         The whole GLB file.
 
     Returns
     -------
     gltf : dict
         The parsed JSON chunk.
-    bin : bytes or None
-        The BIN chunk's payload (with its padding), or None when absent.
+    bin : bytes, memoryview or None
+        The BIN chunk's payload (with its padding), or None when absent; a slice of
+        ``data`` (no copy when ``data`` is a memoryview).
 
     Raises
     ------
@@ -108,7 +109,7 @@ def read_glb(data: bytes) -> tuple[dict[str, Any], bytes | None]:
         if gltf is None:
             if chunk.type != CHUNK_JSON:
                 raise ValueError(f"GLB's first chunk is {chunk.name}, not JSON")
-            gltf = json.loads(payload.decode("utf-8"))
+            gltf = json.loads(bytes(payload).decode("utf-8"))
             if not isinstance(gltf, dict):
                 raise ValueError("GLB JSON chunk is not an object")
         elif chunk.type == CHUNK_BIN and binary is None:
@@ -119,14 +120,35 @@ def read_glb(data: bytes) -> tuple[dict[str, Any], bytes | None]:
     return gltf, binary
 
 
-def write_glb(gltf: dict[str, Any], binary: bytes | None) -> bytes:
-    """Assemble a GLB from its JSON and BIN payload, padding both to 4 bytes.
+def glb_parts(gltf: dict[str, Any], binary) -> list:
+    """The buffers of a GLB, in file order, for writing one after the other.
+
+    ``binary`` is the BIN payload as one buffer (bytes, bytearray, memoryview) or a
+    list of them (written back to back, e.g. the BIN chunks of several files), or
+    None for no BIN chunk; the payloads are not copied. ``gltf``'s
+    ``buffers[0].byteLength`` must already describe them.
+    """
+    text = json.dumps(gltf, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    text += b" " * (-len(text) % 4)
+    parts: list = [struct.pack("<II", len(text), CHUNK_JSON), text]
+    if binary is not None:
+        pieces = list(binary) if isinstance(binary, list) else [binary]
+        size = sum(memoryview(b).nbytes for b in pieces)
+        pad = -size % 4
+        parts += [struct.pack("<II", size + pad, CHUNK_BIN), *pieces, b"\0" * pad]
+    total = 12 + sum(memoryview(b).nbytes for b in parts)
+    return [struct.pack("<4sII", GLB_MAGIC, 2, total), *parts]
+
+
+def write_glb(gltf: dict[str, Any], binary) -> bytes:
+    """Assemble a GLB from its JSON and BIN payload, padding both to 4 bytes
+    (:func:`glb_parts` joined).
 
     Parameters
     ----------
     gltf : dict
         The glTF JSON; ``buffers[0].byteLength`` must already describe ``binary``.
-    binary : bytes or None
+    binary : bytes-like, list of them, or None
         The BIN chunk payload; None writes no BIN chunk.
 
     Returns
@@ -134,11 +156,4 @@ def write_glb(gltf: dict[str, Any], binary: bytes | None) -> bytes:
     bytes
         The GLB file.
     """
-    text = json.dumps(gltf, separators=(",", ":"), allow_nan=False).encode("utf-8")
-    text += b" " * (-len(text) % 4)
-    chunks = [struct.pack("<II", len(text), CHUNK_JSON), text]
-    if binary is not None:
-        payload = bytes(binary) + b"\0" * (-len(binary) % 4)
-        chunks += [struct.pack("<II", len(payload), CHUNK_BIN), payload]
-    body = b"".join(chunks)
-    return struct.pack("<4sII", GLB_MAGIC, 2, 12 + len(body)) + body
+    return b"".join(glb_parts(gltf, binary))

@@ -14,13 +14,12 @@ coverage per level, LOD0 first).
 
 from __future__ import annotations
 
-import copy
 import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from workers.mesh.gltf_container import read_glb, write_glb
+from workers.mesh.gltf_container import glb_parts, read_glb
 
 _TEXTURE_KEYS = ("baseColorTexture", "metallicRoughnessTexture")
 _MATERIAL_TEXTURES = ("normalTexture", "occlusionTexture", "emissiveTexture")
@@ -69,11 +68,12 @@ def combine_lods(
         "scenes": [],
         "scene": 0,
     }
-    binary = bytearray()
+    # The levels' BIN chunks are written back to back as they were read (no copies).
+    blobs: list = []
+    size = 0
     lod_nodes: list[int] = []
     for level, path in enumerate(paths):
-        gltf, blob = read_glb(Path(path).read_bytes())
-        gltf = copy.deepcopy(gltf)
+        gltf, blob = read_glb(memoryview(Path(path).read_bytes()))
         base = {
             k: len(out[k])
             for k in (
@@ -87,9 +87,13 @@ def combine_lods(
                 "nodes",
             )
         }
-        offset = len(binary)
-        binary += blob or b""
-        binary += b"\0" * (-len(binary) % 4)
+        offset = size
+        if blob is not None:
+            blobs.append(blob)
+            size += blob.nbytes
+        if size % 4:
+            blobs.append(b"\0" * (-size % 4))
+            size += -size % 4
         for bv in gltf.get("bufferViews", []):
             bv["buffer"] = 0
             bv["byteOffset"] = bv.get("byteOffset", 0) + offset
@@ -144,8 +148,10 @@ def combine_lods(
     root.setdefault("extras", {})["MSFT_screencoverage"] = screen_coverages(face_counts)
     out.setdefault("extensionsUsed", []).append("MSFT_lod")
     out["scenes"] = [{"nodes": [lod_nodes[0]]}]
-    out["buffers"] = [{"byteLength": len(binary)}]
+    out["buffers"] = [{"byteLength": size}]
     for key in ("images", "samplers", "textures", "materials"):
         if not out[key]:
             del out[key]
-    Path(out_path).write_bytes(write_glb(out, bytes(binary)))
+    from workers.mesh.export import _atomic_write
+
+    _atomic_write(out_path, glb_parts(out, blobs))

@@ -141,7 +141,10 @@ class SurfaceDistance:
     of its proxies. A query's nearest proxies give candidate triangles; the
     result is certified exact when the best candidate distance is at most the
     k-th proxy distance minus r₉₀ (no other triangle can be closer), and the
-    query is retried with 4× more candidates otherwise.
+    query is retried with twice the candidates otherwise (doubling, not
+    quadrupling: on a 1M-face original against its 10 % LOD half of the points are
+    certified at 16 and nearly all at 32, so a step to 64 would cost twice as much
+    for the other half; benchmarks/results/job.md).
     """
 
     _MAX_LEVEL = 64
@@ -198,7 +201,7 @@ class SurfaceDistance:
             certain = (kk == self.n_proxies) | (d <= cd[:, -1] - self.radius)
             out[todo[certain]] = d[certain]
             todo = todo[~certain]
-            k *= 4
+            k *= 2
         return out
 
 

@@ -102,7 +102,12 @@ def build_lods(
             mesh, carried = transfer_attributes(input_mesh, surface.to_surface, level)
             # Every method's map follows its vertices' lineage; the driving map is the
             # one the simplifier carried through its collapses.
-            to_level = nearest_vertices(level.vertices, mesh.vertices)
+            # An output with the level's own vertices (nothing split at seams) maps
+            # onto itself without a k-d tree.
+            same = (len(mesh.vertices) == len(level.vertices)
+                    and np.array_equal(np.asarray(mesh.vertices), level.vertices))
+            to_level = (np.arange(len(level.vertices)) if same
+                        else nearest_vertices(level.vertices, mesh.vertices))
             maps = {name: values[level.source][to_level] for name, values in on_surface.items()}
             maps[chosen.saliency] = np.clip(carried, 0.0, 1.0)
             path = out / f"lod{i}.glb"

@@ -10,6 +10,10 @@ in this process: fast-simplification alone on the same welded surface and target
 simplify stage's peer). Optionally the same job through a running service (``salience
 serve --workers 1``, POST → succeeded by long poll).
 
+Both trees run in this checkout's virtual environment; a package that only this
+tree's ``pyproject.toml`` lists is hidden from the "before" tree (stub modules that
+raise ImportError, first on its path), so "before" runs as its own dependencies had it.
+
 Checks: the error report of a LOD (igea and its subdivision, 10 % and 1 %, a
 fast-simplification LOD so both trees measure the same pair) before vs after, within
 the after report's confidence; the thumbnail's view the same or scoring within 1 % of
@@ -119,9 +123,34 @@ def tree_commit(tree: Path) -> str:
         else "")
 
 
+def _dependency_names(tree: Path) -> set[str]:
+    import re
+    import tomllib
+
+    deps = tomllib.loads((tree / "pyproject.toml").read_text())["project"]["dependencies"]
+    return {re.split(r"[\s<>=!~\[;]", d, maxsplit=1)[0].lower() for d in deps}
+
+
+def _hidden_packages(tree: Path) -> Path | None:
+    """Both trees run in this checkout's virtual environment; a package this tree's
+    pyproject.toml adds (say ``xxhash``) must not speed up a tree that does not list it.
+    A folder of stub modules that raise ImportError, first on that tree's path, hides
+    them (the packages' import names are their distribution names here)."""
+    hidden = sorted(_dependency_names(ROOT) - _dependency_names(tree))
+    if not hidden:
+        return None
+    stubs = Path(tempfile.gettempdir()) / f"salience-job-hidden-{'-'.join(hidden)}"
+    stubs.mkdir(exist_ok=True)
+    for name in hidden:
+        (stubs / f"{name.replace('-', '_')}.py").write_text(
+            f"raise ImportError('{name} is not a dependency of this tree')\n")
+    return stubs
+
+
 def _env(tree: Path, data_dir: Path | None = None) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("SALIENCE_")}
-    env["PYTHONPATH"] = str(tree)
+    stubs = _hidden_packages(tree)
+    env["PYTHONPATH"] = str(tree) if stubs is None else f"{stubs}{os.pathsep}{tree}"
     if data_dir is not None:
         env.update({"SALIENCE_DATA_DIR": str(data_dir), "SALIENCE_MAX_UPLOAD_MB": "1024"})
     return env

@@ -36,6 +36,25 @@ def test_every_row_once_in_one_range_per_thread(monkeypatch, threads, count, min
         assert threading.current_thread().name not in names  # ran on the pool's threads
 
 
+def test_ranges_reuse_the_pool_and_a_nested_call_runs_in_its_own_thread(monkeypatch):
+    monkeypatch.setenv("SALIENCE_THREADS", "2")
+    names = []
+    for _ in range(3):
+        over_ranges(10, lambda lo, hi: names.append(threading.current_thread().name))
+    assert len(names) == 6 and len(set(names)) <= 2  # the same two threads every time
+
+    inner = np.zeros(20, dtype=int)
+
+    def outer(lo, hi):  # calls over_ranges from a pool thread: no wait on the pool
+        over_ranges(20, lambda a, b: np.add.at(inner, np.arange(a, b), 1))
+
+    done = threading.Event()
+    runner = threading.Thread(target=lambda: (over_ranges(2, outer), done.set()), daemon=True)
+    runner.start()
+    assert done.wait(30), "a nested over_ranges waited on its own pool"
+    np.testing.assert_array_equal(inner, 2)  # each of the two outer ranges ran all rows
+
+
 def _die_in(seconds):
     """In a forked child: be killed after ``seconds``, so that a hang fails the test
     instead of stalling it (pytest-timeout's SIGALRM handler would only run between

@@ -14,10 +14,30 @@ that is not installable from PyPI for this platform.
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 from workers.config import job_threads
+
+#: One pool per process and thread count, kept between calls: a job calls
+#: :func:`over_ranges` about a hundred times, and starting threads each time costs
+#: milliseconds apiece on a busy machine. Recreated after a fork (threads do not
+#: survive one). No lock guards it: a lock held by another thread at a fork would
+#: stay locked in the child, and two threads racing here only make one pool too many.
+_pool: dict[str, tuple[int, int, ThreadPoolExecutor]] = {}
+_PREFIX = "ranges"
+
+
+def _executor(threads: int) -> ThreadPoolExecutor:
+    held = _pool.get("ranges")
+    if held is None or held[0] != os.getpid() or held[1] != threads:
+        if held is not None and held[0] == os.getpid():
+            held[2].shutdown(wait=False)  # SALIENCE_THREADS changed
+        held = _pool["ranges"] = (os.getpid(), threads,
+                                  ThreadPoolExecutor(threads, thread_name_prefix=_PREFIX))
+    return held[2]
 
 
 def row_ranges(count: int, min_rows: int = 1) -> list[int]:
@@ -43,11 +63,13 @@ def over_ranges(count: int, kernel: Callable[[int, int], object], min_rows: int 
     """
     bounds = row_ranges(count, min_rows)
     threads = len(bounds) - 1
-    if threads == 1:
+    # A kernel that itself calls over_ranges runs its ranges in its own thread: waiting
+    # on the pool from one of the pool's threads could wait forever.
+    if threads == 1 or threading.current_thread().name.startswith(_PREFIX):
         kernel(0, count)
         return
-    with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(lambda t: kernel(bounds[t], bounds[t + 1]), range(threads)))
+    pool = _executor(job_threads())
+    list(pool.map(lambda t: kernel(bounds[t], bounds[t + 1]), range(threads)))
 
 
 __all__ = ["over_ranges", "row_ranges"]

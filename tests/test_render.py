@@ -339,6 +339,32 @@ def test_depth_test_on_a_vertex_subset_sees_the_same_vertices():
     assert np.array_equal(part[others], by_faces[others])  # the rest: by their faces only
 
 
+def test_frame_and_culling_bounds_are_those_of_the_used_vertices_bit_for_bit():
+    """The one-pass bounds give the array expressions' values exactly, with unused
+    vertices (far away) left out."""
+    from workers.render.views import Frame
+
+    mesh = bumpy_sphere(3)
+    rng = np.random.default_rng(5)
+    v = np.vstack([np.asarray(mesh.vertices) * rng.uniform(0.5, 2.0, 3) + rng.normal(size=3),
+                   [[50.0, 50.0, 50.0]]])  # an unused vertex far out
+    f = np.asarray(mesh.faces)
+    frame = Frame.of(v, f)
+    used = v[:-1]
+    c = 0.5 * (used.min(axis=0) + used.max(axis=0))
+    assert frame.centre == tuple(float(x) for x in c)
+    assert frame.radius == float(np.sqrt(((used - c) ** 2).sum(axis=1).max()))
+    whole = Frame.of(v)  # without faces every vertex counts
+    assert whole.radius > 40
+    r = Renderer(trimesh.Trimesh(v, f, process=False))
+    normalised = ((v - np.asarray(frame.centre)) / frame.radius).astype(np.float32)
+    u = normalised[:-1].astype(np.float64)
+    assert r._reach == float(np.sqrt((u**2).sum(axis=1).max()))
+    assert np.array_equal(r._corners.min(axis=0), u.min(axis=0))
+    assert np.array_equal(r._corners.max(axis=0), u.max(axis=0))
+    assert np.array_equal(r._used_normalised, normalised[:-1])
+
+
 def test_visible_sum_is_the_map_summed_over_the_visible_vertices():
     """The score's sum comes from the depth test's own pass: it equals the map summed
     over :meth:`visible_vertices`' vertices (of ``tested`` only, when given)."""

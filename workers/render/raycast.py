@@ -18,7 +18,13 @@ import numpy as np
 import trimesh
 
 from workers.config import job_threads
-from workers.render.views import ORIGIN_DISTANCE, Camera, Frame
+from workers.render.views import (
+    ORIGIN_DISTANCE,
+    Camera,
+    Frame,
+    largest_square_distance,
+    used_bounds,
+)
 
 #: Rows are cast in chunks of about this many rays, spread over the threads.
 _CHUNK_RAYS = 65536
@@ -214,12 +220,14 @@ class Renderer:
         self._used[faces.ravel()] = True
         self._used_ids = np.flatnonzero(self._used)
         # Bounds of the used vertices (normalised) for culling rays that must miss.
-        used = normalised[self._used].astype(np.float64)
-        lo, hi = used.min(axis=0), used.max(axis=0)
+        every = len(self._used_ids) == len(vertices)
+        mask = np.ones(0, dtype=bool) if every else self._used
+        lo, hi, _ = used_bounds(normalised, mask)
         self._corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                                   for z in (lo[2], hi[2])])
-        self._reach = float(np.sqrt((used**2).sum(axis=1).max()))
-        self._used_normalised = np.ascontiguousarray(normalised[self._used])
+        self._reach = float(np.sqrt(largest_square_distance(normalised, mask, np.zeros(3))))
+        self._used_normalised = normalised if every else np.ascontiguousarray(
+            normalised[self._used])
         longest = _longest_edges(normalised, faces)
         # Culling grid cells are as wide as the 99th-percentile edge; the faces with
         # a longer edge are added to the grid by their bounding boxes.

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 #: (e1, e2, u) per up axis; each is a right-handed frame.
@@ -72,16 +73,57 @@ class Frame:
     @classmethod
     def of(cls, vertices: np.ndarray, faces: np.ndarray | None = None) -> Frame:
         """Bounding-box centre and the largest distance from it to a used vertex."""
-        v = np.asarray(vertices, dtype=np.float64)
+        v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+        used = np.ones(0, dtype=bool)
         if faces is not None and len(faces):
             used = np.zeros(len(v), dtype=bool)  # (a mask: np.unique sorts, ~10x slower)
             used[np.asarray(faces).ravel()] = True
-            v = v[used]
-        if not len(v):
+        lo, hi, count = used_bounds(v, used)
+        if not count:
             raise ValueError("cannot frame a mesh without vertices")
-        c = 0.5 * (v.min(axis=0) + v.max(axis=0))
-        r = float(np.sqrt(((v - c) ** 2).sum(axis=1).max()))
+        c = 0.5 * (lo + hi)
+        r = float(np.sqrt(largest_square_distance(v, used, c)))
         return cls(tuple(float(x) for x in c), r if r > 0 else 1.0)
+
+
+@nb.njit(cache=True, nogil=True)
+def used_bounds(v, used):
+    """Per-axis min and max of the rows of ``v`` (n, 3) where ``used`` is True (every
+    row when ``used`` is empty), and how many rows that is; one pass, the values of
+    ``v[used].min(axis=0)`` / ``.max(axis=0)`` in float64."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    count = 0
+    every = used.shape[0] == 0
+    for i in range(v.shape[0]):
+        if not every and not used[i]:
+            continue
+        count += 1
+        for k in range(3):
+            x = np.float64(v[i, k])
+            if x < lo[k]:
+                lo[k] = x
+            if x > hi[k]:
+                hi[k] = x
+    return lo, hi, count
+
+
+@nb.njit(cache=True, nogil=True)
+def largest_square_distance(v, used, c):
+    """``max(((v[used] - c) ** 2).sum(axis=1))`` in float64 (every row when ``used``
+    is empty; 0 for none), in one pass with the same arithmetic."""
+    best = 0.0
+    every = used.shape[0] == 0
+    for i in range(v.shape[0]):
+        if not every and not used[i]:
+            continue
+        dx = np.float64(v[i, 0]) - c[0]
+        dy = np.float64(v[i, 1]) - c[1]
+        dz = np.float64(v[i, 2]) - c[2]
+        d = dx * dx + dy * dy + dz * dz
+        if d > best:
+            best = d
+    return best
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ the normal faces the camera. Surfaces are two-sided (``|n · l|``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -328,15 +329,34 @@ def picture(
 ) -> np.ndarray:
     """An antialiased RGBA picture (uint8 ``(H, W, 4)``, transparent background):
     ``supersample²`` rays per pixel, averaged in linear RGB (thumbnails)."""
+    return pictures(renderer, azimuth, elevation, width, height, [(colouring, shading)],
+                    supersample, margin)[0]
+
+
+def pictures(
+    renderer: Renderer,
+    azimuth: float,
+    elevation: float,
+    width: int,
+    height: int,
+    looks: Sequence[tuple[Colouring | None, Shading]],
+    supersample: int = 2,
+    margin: float = 0.05,
+) -> list[np.ndarray]:
+    """:func:`picture` of one view in each (colouring, shading) of ``looks``, from one
+    cast of its rays."""
     s = max(1, int(supersample))
     hits = renderer.cast(renderer.camera(azimuth, elevation, width * s, height * s, margin))
-    lin = shade(renderer, hits, colouring, shading)
-    alpha = hits.mask.astype(np.float32)
-    lin = lin.reshape(height, s, width, s, 3).mean(axis=(1, 3))
-    alpha = alpha.reshape(height, s, width, s).mean(axis=(1, 3))
-    # Un-premultiply: the background contributed zeros.
-    colour = np.divide(lin, alpha[..., None], out=np.zeros_like(lin), where=alpha[..., None] > 0)
-    rgba = np.empty((height, width, 4), dtype=np.uint8)
-    rgba[..., :3] = _encode(colour)
-    rgba[..., 3] = np.round(alpha * 255.0).astype(np.uint8)
-    return rgba
+    alpha = hits.mask.astype(np.float32).reshape(height, s, width, s).mean(axis=(1, 3))
+    out = []
+    for colouring, shading in looks:
+        lin = shade(renderer, hits, colouring, shading)
+        lin = lin.reshape(height, s, width, s, 3).mean(axis=(1, 3))
+        # Un-premultiply: the background contributed zeros.
+        colour = np.divide(lin, alpha[..., None], out=np.zeros_like(lin),
+                           where=alpha[..., None] > 0)
+        rgba = np.empty((height, width, 4), dtype=np.uint8)
+        rgba[..., :3] = _encode(colour)
+        rgba[..., 3] = np.round(alpha * 255.0).astype(np.uint8)
+        out.append(rgba)
+    return out

@@ -8,7 +8,7 @@ import numpy as np
 import trimesh
 
 from workers import colormaps
-from workers.render.image import ConstantColour, ScalarColours, Shading, mesh_colouring, picture
+from workers.render.image import ConstantColour, ScalarColours, Shading, mesh_colouring, pictures
 from workers.render.raycast import Renderer
 from workers.render.select import best_viewpoint
 from workers.render.views import sphere_views
@@ -74,8 +74,8 @@ def thumbnails(
         colouring = mesh_colouring(mesh)
     except Exception:  # noqa: BLE001 - visuals trimesh parsed but we cannot use: grey
         colouring = ConstantColour()
-    own = picture(renderer, *view, width, height, colouring, OWN_SHADING,
-                  supersample=supersample)
-    mapped = picture(renderer, *view, width, height, ScalarColours(saliency, colormap),
-                     MAP_SHADING, supersample=supersample)
+    own, mapped = pictures(renderer, *view, width, height,
+                           [(colouring, OWN_SHADING),
+                            (ScalarColours(saliency, colormap), MAP_SHADING)],
+                           supersample=supersample)
     return view, {"thumbnail.png": png_bytes(own), "thumbnail_saliency.png": png_bytes(mapped)}

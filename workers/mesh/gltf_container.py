@@ -71,7 +71,7 @@ def iter_chunks(read: Callable[[int, int], bytes], length: int) -> Iterator[GlbC
         offset, index = end, index + 1
 
 
-def read_glb(data: bytes) -> tuple[dict[str, Any], bytes | None]:
+def read_glb(data: bytes | memoryview) -> tuple[dict[str, Any], bytes | memoryview | None]:
     """Split GLB bytes into the parsed JSON and the BIN chunk.
 
     Parameters

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from workers.mesh.export import _atomic_write
 from workers.mesh.gltf_container import glb_parts, read_glb
 
 _TEXTURE_KEYS = ("baseColorTexture", "metallicRoughnessTexture")
@@ -152,6 +153,4 @@ def combine_lods(
     for key in ("images", "samplers", "textures", "materials"):
         if not out[key]:
             del out[key]
-    from workers.mesh.export import _atomic_write
-
     _atomic_write(out_path, glb_parts(out, blobs))

@@ -29,7 +29,7 @@ so a slow "before" can be measured once and the table rebuilt;
 
 Usage::
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/job.py [--base e0baca7] [--repeats 3] \
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/job.py [--base dde41b7] [--repeats 3] \
         [--trees before,after] [--sizes 100k,270k,1m,4m] [--service 100k,270k,1m] \
         [--checks] [--report-only]
 """
@@ -545,7 +545,7 @@ def targets(r: dict, peer: dict | None, size: str) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--base", default="e0baca7", help="commit of the 'before' tree")
+    ap.add_argument("--base", default="dde41b7", help="commit of the 'before' tree")
     ap.add_argument("--trees", default="before,after")
     ap.add_argument("--after", help="commit of the 'after' tree (default: this tree)")
     ap.add_argument("--sizes", default=",".join(SIZES))

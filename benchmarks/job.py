@@ -398,14 +398,15 @@ def table(runs: dict) -> str:
                  "sum) and peak RSS the largest. The process's first numba kernel call "
                  "sets numba up (typing and code generation, once per process, a few "
                  "tenths of a second): it lands in the first stage that calls a kernel, "
-                 "`repair` from this branch on (its topology and face areas), `learned` "
-                 "before; a service worker pays it in its warm-up, before any job.\n")
-    lines.append("Stage accounting: from commit 'lod_render_error stage: builds the shared "
-                 "renderer itself' on, `lod_render_error` includes building the Renderer of "
-                 "the surface (Embree's BVH, shared with the thumbnails); earlier trees built "
-                 "it between the stages, in no stage's time (only CLI wall shows it), so "
-                 "their `lod_render_error` is that much smaller than what the user waits "
-                 "for.\n")
+                 "`repair` (its topology and face areas; in trees up to e0baca7, "
+                 "`learned`); the simplify stage likewise loads the engine's "
+                 "kernels from numba's cache on its first call (see 'the stage's lod_chain "
+                 "alone: first call / warm'). A service worker pays both in its warm-up, "
+                 "before any job.\n")
+    lines.append("Stage accounting: `lod_render_error` includes building the Renderer of "
+                 "the surface (Embree's BVH, shared with the thumbnails); in trees up to "
+                 "e0baca7 it was built between the stages, in no stage's time "
+                 "(only CLI wall shows it).\n")
     jobs = runs.get("jobs", {})
     peers = runs.get("peers", {})
     svc = runs.get("service", {})
@@ -467,22 +468,26 @@ def table(runs: dict) -> str:
     if checks.get("error"):
         lines.append("\n## Error report before vs after (fast-simplification LOD of the welded "
                      "surface, smooth height map)\n")
-        lines.append("Each value: before (the dense report: every vertex plus one area "
-                     "sample per original face) → after (the sampled report), and whether "
+        lines.append("Each value: the before tree's report → the after tree's (`sampling.mode` "
+                     "of each in the last column: *dense* = every vertex plus one area sample "
+                     "per original face, *sampled* = the report's default), and whether "
                      "|after − before| ≤ ±: for mean and RMS the after report's 95 % "
-                     "half-width widened by the before report's own sampling noise "
-                     "(× sqrt(1 + points after / points before)); for max the after "
-                     "report's max gap (both maxima are lower bounds of the true one). "
-                     "At 95 % about one mean/RMS row in twenty is expected to miss.\n")
+                     "half-width and the before report's combined (a dense report's own "
+                     "half-width is the after one × sqrt(points after / points before)); for "
+                     "max the after report's max gap (both maxima are lower bounds of the "
+                     "true one). At 95 % about one mean/RMS row in twenty is expected to miss; "
+                     "two sampled reports from the same seed and the same distances agree "
+                     "exactly.\n")
         lines.append("| mesh | ratio | quantity | before | after | ± (95 %) | agree | "
-                     "seconds before → after |")
-        lines.append("|---|---|---|---|---|---|---|---|")
+                     "seconds before → after | report modes |")
+        lines.append("|---|---|---|---|---|---|---|---|---|")
         for key, c in sorted(checks["error"].items()):
             size, ratio = key.split("@")
+            modes = " → ".join(c.get("modes", ["dense", "sampled"]))
             for q, b, a, h, ok in c["rows"]:
                 lines.append(f"| {size} | {ratio} | {q} | {b:.6g} | {a:.6g} | "
                              f"{'–' if h is None else f'{h:.2g}'} | {'yes' if ok else 'NO'} | "
-                             f"{c['seconds'][0]:.2f} → {c['seconds'][1]:.2f} |")
+                             f"{c['seconds'][0]:.2f} → {c['seconds'][1]:.2f} | {modes} |")
     if checks.get("artifacts"):
         lines.append("\n## Outputs before vs after (the last run of each tree)\n")
         lines.append("| mesh | pipeline_version | byte-identical | different bytes | "
@@ -667,6 +672,16 @@ def _fastest_run(rs: list[dict]) -> dict:
     return out
 
 
+def _both(h: float | None, conf_b: dict | None, side: str, q: str,
+          share: float) -> float | None:
+    """The after report's half-width ``h`` combined with the before report's own (a
+    dense before report's: ``h × sqrt(share)``, ``share`` = points after / before)."""
+    if h is None:
+        return None
+    hb = conf_b.get(side, {}).get(q) if conf_b is not None else h * float(np.sqrt(share))
+    return float(np.hypot(h, hb or 0.0))
+
+
 def run_checks(runs: dict, trees: dict, errors: bool = True) -> None:
     checks = runs.setdefault("checks", {})
     for size in ("270k", "1m") if errors else ():
@@ -675,33 +690,31 @@ def run_checks(runs: dict, trees: dict, errors: bool = True) -> None:
             b = error_check(trees["before"], size, ratio)
             a = error_check(trees["after"], size, ratio)
             rows = []
-            conf = a.get("confidence", {})
-            # The before report is a sample too (every vertex plus one area point
-            # per face): its own half-width is the after one scaled by
-            # sqrt(points measured after / points measured before).
+            conf, conf_b = a.get("confidence", {}), b.get("confidence")
+            # Both reports are samples. A dense before report (every vertex plus one
+            # area point per face) has no confidence of its own: its half-width is the
+            # after one scaled by sqrt(points measured after / points measured before).
             dense = [a["original_vertices"] + a["original_faces"],
                      a["vertices"] + a["original_faces"]]
             measured = a["sampling"]["measured"]
+
             for k, side in enumerate(("original_to_lod", "lod_to_original")):
-                widen = float(np.sqrt(1.0 + measured[k] / dense[k]))
                 for q in ("mean", "rms", "max"):
                     h = conf.get(side, {}).get(q)
                     bv, av = b[side][q], a[side][q]
-                    if q == "max":
-                        # Both are lower bounds of the true max: agree when within
-                        # the after report's max gap of each other.
-                        ok = h is not None and abs(av - bv) <= h
-                    else:
-                        h = None if h is None else h * widen
-                        ok = h is not None and abs(av - bv) <= h
-                    rows.append((f"{side}.{q}", bv, av, h, ok))
+                    if q != "max":
+                        h = _both(h, conf_b, side, q, measured[k] / dense[k])
+                    # max: both are lower bounds of the true max; they agree when within
+                    # the after report's max gap of each other.
+                    rows.append((f"{side}.{q}", bv, av, h, h is not None and abs(av - bv) <= h))
             sal_b, sal_a = b["salient_region"], a["salient_region"]
-            h = conf.get("salient_region", {}).get("mean")
-            h = None if h is None else h * float(np.sqrt(1.0 + measured[0] / dense[0]))
+            h = _both(conf.get("salient_region", {}).get("mean"), conf_b, "salient_region",
+                      "mean", measured[0] / dense[0])
             rows.append(("salient_region.mean", sal_b["mean"], sal_a["mean"], h,
                          h is not None and abs(sal_a["mean"] - sal_b["mean"]) <= h))
             checks.setdefault("error", {})[f"{size}@{ratio}"] = {
-                "rows": rows, "seconds": [b["seconds"], a["seconds"]]}
+                "rows": rows, "seconds": [b["seconds"], a["seconds"]],
+                "modes": [b["sampling"]["mode"], a["sampling"]["mode"]]}
     jobs = runs.get("jobs", {})
     for size in SIZES:
         if size in jobs.get("before", {}) and size in jobs.get("after", {}):

@@ -81,13 +81,6 @@ SPLAT_RADIUS = 1
 SPLAT_SLACK = 1.0
 SPLAT_MAX_TAN = 8.0
 _SPLAT_MAX_PIXELS = 1024
-#: Contrast group: the features whose per-set z-score and centre–surround difference
-#: become columns, and the surround's Gaussian widths (canonical units, cube side 2).
-CONTRAST_SOURCES = ("absH_s8", "disp_16", "vis_all", "thickness", "knn_disp_32",
-                    "knn_normal_var_32", "knn_thickness", "pvis_all", "pfrontalness")
-SURROUND_SIGMAS = (0.1, 0.25)
-#: Points the eccentricity's mean distance is taken over (every n // m-th point).
-ECCENTRICITY_SAMPLES = 1024
 
 FEATURE_NAMES: tuple[str, ...] = (
     "y", "z", "abs_x", "radial", "centre_dist", "rank_y", "rank_z", "rank_abs_x",
@@ -102,17 +95,10 @@ FEATURE_NAMES: tuple[str, ...] = (
     *(f"{kind}_{k}" for k in NEIGHBOUR_COUNTS
       for kind in ("knn_disp", "knn_disp_rel", "knn_normal_var")),
     "knn_thickness", "pvis_all", "pvis_front", "pvis_top", "pfrontalness",
-    *(f"z_{name}" for name in CONTRAST_SOURCES),
-    *(f"cs{int(round(100 * sg))}_{name}" for sg in SURROUND_SIGMAS for name in CONTRAST_SOURCES),
-    "eccentricity", "top_dist", "height_frac", "centroid_dy",
 )
-_BASE_COUNT = FEATURE_NAMES.index("pfrontalness") + 1
 #: Columns a point set without faces has (the rest are NaN in :func:`point_rows`).
-POINT_COLUMNS: tuple[int, ...] = (
-    *range(11), *range(FEATURE_NAMES.index("thickness_s8") + 1, _BASE_COUNT),
-    *(i for i, name in enumerate(FEATURE_NAMES[_BASE_COUNT:], _BASE_COUNT)
-      if name.split("_", 1)[-1] not in ("absH_s8", "disp_16", "vis_all", "thickness")),
-)
+POINT_COLUMNS: tuple[int, ...] = (*range(11), *range(FEATURE_NAMES.index("thickness_s8") + 1,
+                                                     len(FEATURE_NAMES)))
 
 
 def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -319,59 +305,6 @@ def splat_visibility(v: NDArray[np.float64], normals: NDArray[np.float64]) -> li
             np.divide(frontal, count, out=np.zeros(n), where=count > 0)]
 
 
-def surround_mean(v: NDArray[np.float64], values: NDArray[np.float64],
-                  sigma: float) -> NDArray[np.float64]:
-    """Each point's Gaussian-weighted mean of ``values`` (columns) over the points
-    around it (width ``sigma``), by normalised convolution on a grid of cell sigma / 2:
-    counts and sums binned, both blurred, the ratio read back trilinearly."""
-    from scipy import ndimage
-
-    h = 0.5 * sigma
-    lo = v.min(axis=0) - 3.0 * sigma
-    dims = tuple(int(d) for d in np.ceil((v.max(axis=0) + 3.0 * sigma - lo) / h) + 1)
-    cell = np.minimum(np.floor((v - lo) / h).astype(np.int64), np.array(dims) - 1)
-    flat = np.ravel_multi_index(cell.T, dims)
-    size = int(np.prod(dims))
-    coords = ((v - lo) / h - 0.5).T
-
-    def blurred(weights):
-        grid = np.bincount(flat, weights=weights, minlength=size).reshape(dims)
-        grid = ndimage.gaussian_filter(grid, 2.0, mode="constant", truncate=3.0)
-        return ndimage.map_coordinates(grid, coords, order=1, mode="nearest")
-
-    den = np.maximum(blurred(None), 1e-12)
-    return np.stack([blurred(values[:, j]) / den for j in range(values.shape[1])], axis=1)
-
-
-def contrast_columns(v: NDArray[np.float64], x: NDArray[np.float64]) -> list[NDArray]:
-    """The contrast and shape-context columns from the base rows ``x`` (columns up to
-    ``pfrontalness``) of points ``v`` in the canonical frame, in
-    :data:`FEATURE_NAMES` order. A source that is NaN (a surface feature on a point
-    set) gives NaN columns."""
-    src = x[:, [FEATURE_NAMES.index(name) for name in CONTRAST_SOURCES]].astype(np.float64)
-    ok = np.isfinite(src).all(axis=0)
-    cols: list[NDArray] = []
-    n = len(v)
-    for j in range(src.shape[1]):
-        col = src[:, j]
-        sd = float(col.std()) if ok[j] else np.nan
-        cols.append((col - col.mean()) / sd if sd > 0 else np.full(n, 0.0 if ok[j] else np.nan))
-    for sigma in SURROUND_SIGMAS:
-        out = np.full(src.shape, np.nan)
-        if ok.any():
-            out[:, ok] = src[:, ok] - surround_mean(v, src[:, ok], sigma)
-        cols += [out[:, j] for j in range(src.shape[1])]
-    sample = v[:: max(1, n // ECCENTRICITY_SAMPLES)]
-    ecc = np.empty(n)
-    for lo in range(0, n, _CHUNK):
-        ecc[lo:lo + _CHUNK] = np.linalg.norm(v[lo:lo + _CHUNK, None] - sample[None], axis=2).mean(1)
-    y = v[:, 1]
-    span = max(float(y.max() - y.min()), 1e-12)
-    cols += [ecc / max(float(ecc.mean()), 1e-12), float(y.max()) - y, (y - y.min()) / span,
-             y - float(y.mean())]
-    return cols
-
-
 def _position_normal(v: NDArray[np.float64], normals: NDArray[np.float64],
                      weights: NDArray[np.float64]) -> list[NDArray]:
     x, y, z = v[:, 0], v[:, 1], v[:, 2]
@@ -389,11 +322,11 @@ def point_rows(points: ArrayLike, normals: ArrayLike, up: ArrayLike = (0, 1, 0),
     v = canonical_frame(points, up, front)
     nrm = np.asarray(normals, dtype=np.float64) @ rot.T
     nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    base = np.full((len(v), _BASE_COUNT), np.nan)
+    out = np.full((len(v), len(FEATURE_NAMES)), np.nan, dtype=np.float32)
     cols = (_position_normal(v, nrm, np.ones(len(v))) + point_features(v, nrm)
             + splat_visibility(v, nrm))
-    base[:, [c for c in POINT_COLUMNS if c < _BASE_COUNT]] = np.stack(cols, axis=1)
-    return np.column_stack([base, *contrast_columns(v, base)]).astype(np.float32)
+    out[:, list(POINT_COLUMNS)] = np.stack(cols, axis=1)
+    return out
 
 
 def vertex_features(
@@ -438,8 +371,7 @@ def vertex_features(
     cols += [thick, laplacian_smooth(thick, adjacency, 8)]
     cols += point_features(v, normals)
     cols += splat_visibility(v, normals)
-    base = np.stack(cols, axis=1)
-    out = np.column_stack([base, *contrast_columns(v, base)]).astype(np.float32)
+    out = np.stack(cols, axis=1).astype(np.float32)
     assert out.shape[1] == len(FEATURE_NAMES)
     return out
 

@@ -50,19 +50,24 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.fidelity import DATA, correlations, roc_auc  # noqa: E402
-from workers.saliency.learned_features import FEATURE_NAMES  # noqa: E402
+from workers.saliency.learned_features import FEATURE_NAMES, canonical_frame  # noqa: E402
 from workers.saliency.learned_training import (  # noqa: E402
     Prepared,
     Sample,
     find_point_samples,
     find_samples,
+    load_fixations,
     load_mesh,
     prepare,
     prepare_points,
+    sqrt_zero,
+    target,
 )
 
 OUT = ROOT / "benchmarks" / "out"
 CACHE = OUT / "learned-experiments"
+#: Canonical-frame positions of every set's rows (for the stacked model's context).
+POSITIONS: dict[str, np.ndarray] = {}
 
 
 def load_sets() -> tuple[list[Prepared], list[Prepared], dict]:
@@ -87,10 +92,14 @@ def load_sets() -> tuple[list[Prepared], list[Prepared], dict]:
                   flush=True)
         if isinstance(sample, Sample):
             meshes.append(p)
-            faces = load_mesh(sample.mesh).faces
-            adjacency[p.name] = vertex_adjacency(faces, len(p.features))
+            mesh = load_mesh(sample.mesh)
+            adjacency[p.name] = vertex_adjacency(mesh.faces, len(p.features))
+            POSITIONS[p.name] = canonical_frame(mesh.vertices, (0, 1, 0), (0, 0, 1))
         else:
             points.append(p)
+            rows = load_fixations(sample.fixations)
+            POSITIONS[p.name] = canonical_frame(np.unique(rows[:, :3], axis=0), (0, 1, 0),
+                                                (0, 0, 1))
     return meshes, points, adjacency
 
 
@@ -99,6 +108,14 @@ def _target(time_: np.ndarray, kind: str) -> np.ndarray:
         return time_ / time_.max()
     if kind == "mean":
         return time_ / time_.mean()
+    if kind == "sqrt":
+        return np.sqrt(time_ / time_.max())
+    if kind == "z":
+        return (time_ - time_.mean()) / time_.std()
+    if kind == "zsqrt":
+        return target(time_)
+    if kind == "std":
+        return time_ / time_.std()
     if kind == "rank":
         return rankdata(time_) / len(time_)
     raise ValueError(f"unknown target {kind!r}")
@@ -113,10 +130,37 @@ def _rank(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def run(cfg: dict, meshes, points, adjacency) -> list[str]:
+def _fit_predict(settings, seeds, train, predict_rows):
+    """Mean over ``seeds`` of the trees fitted on ``train`` [(x, y, w)], evaluated on
+    each matrix of ``predict_rows``."""
     from sklearn.ensemble import HistGradientBoostingRegressor
     from threadpoolctl import threadpool_limits
 
+    x = np.concatenate([t[0] for t in train])
+    y = np.concatenate([t[1] for t in train])
+    w = np.concatenate([t[2] for t in train])
+    out = [0.0] * len(predict_rows)
+    for seed in seeds:
+        est = HistGradientBoostingRegressor(**{**settings, "random_state": seed})
+        with threadpool_limits(1):
+            est.fit(x, y, sample_weight=w)
+        for i, rows in enumerate(predict_rows):
+            out[i] = out[i] + est.predict(rows.astype(np.float64)) / len(seeds)
+    return out
+
+
+def _context(name: str, pred: np.ndarray, sigmas) -> np.ndarray:
+    """Stacked model's extra columns: the first-stage map, its per-set z-score and its
+    surround means at ``sigmas`` (canonical units)."""
+    from workers.saliency.learned_features import surround_mean
+
+    sd = float(pred.std())
+    cols = [pred, (pred - pred.mean()) / sd if sd > 0 else np.zeros_like(pred)]
+    cols += [surround_mean(POSITIONS[name], pred[:, None], sg)[:, 0] for sg in sigmas]
+    return np.column_stack(cols)
+
+
+def run(cfg: dict, meshes, points, adjacency) -> list[str]:
     from workers.geometry.proxy import laplacian_smooth
     from workers.saliency.learned_model import GBT_SETTINGS
     from workers.saliency.learned_training import ROWS_PER_MESH
@@ -129,35 +173,68 @@ def run(cfg: dict, meshes, points, adjacency) -> list[str]:
     cols = [c for c in cols if not any(
         FEATURE_NAMES[c] == d or (d.endswith("*") and FEATURE_NAMES[c].startswith(d[:-1]))
         for d in drop)]
-    sets = {}
+    if "keep" in cfg:  # only these (names or prefixes*) of the columns left
+        cols = [c for c in cols if any(
+            FEATURE_NAMES[c] == d or (d.endswith("*") and FEATURE_NAMES[c].startswith(d[:-1]))
+            for d in cfg["keep"])]
     chosen = [(p, 1.0) for p in meshes]
     chosen += [(p, cfg["points"]) for p in points] if cfg.get("points", 0) > 0 else []
+    by_name = {p.name: p for p, _ in chosen}
+
     def matrix(p):
         x = p.features[:, cols]
         extra = [_rank(p.features[:, FEATURE_NAMES.index(r)]) for r in cfg.get("ranks", [])]
         return np.column_stack([x, *extra]) if extra else x
 
+    full = {p.name: matrix(p) for p, _ in chosen}
+    sample = {}
     for p, weight in chosen:
         seed = int.from_bytes(hashlib.sha256(p.name.encode()).digest()[:4], "little")
         n = len(p.vertices)
         idx = np.sort(np.random.default_rng(seed).choice(n, min(rows, n), replace=False))
-        sets[p.name] = (matrix(p)[p.vertices[idx]],
-                        _target(p.time, cfg.get("target", "max"))[idx],
-                        np.full(len(idx), weight * rows / len(idx)))
+        w = np.full(len(idx), weight * rows / len(idx))
+        if cfg.get("pos_weight", 1.0) != 1.0:
+            w = w * np.where(p.positive[idx], cfg["pos_weight"], 1.0)
+            w = w * (weight * rows / w.sum())  # each set keeps its total weight
+        sample[p.name] = (idx, _target(p.time, cfg.get("target", "max"))[idx], w)
     settings = {**GBT_SETTINGS, **cfg.get("gbt", {}),
                 **({"loss": cfg["loss"]} if "loss" in cfg else {})}
+    seeds = cfg.get("seeds", [settings["random_state"]])
+    stack = cfg.get("stack")  # {"folds": k, "sigmas": [...]}: two-stage auto-context
+
+    def rows_of(name, x):
+        idx, y, w = sample[name]
+        return x[by_name[name].vertices[idx]], y, w
+
     scores: dict[int, list] = {}
     for held in meshes:
-        train = [v for k, v in sets.items() if k != held.name]
-        raw = 0.0
-        seeds = cfg.get("seeds", [settings["random_state"]])
-        for seed in seeds:
-            est = HistGradientBoostingRegressor(**{**settings, "random_state": seed})
-            with threadpool_limits(1):
-                est.fit(np.concatenate([t[0] for t in train]),
-                        np.concatenate([t[1] for t in train]),
-                        sample_weight=np.concatenate([t[2] for t in train]))
-            raw = raw + est.predict(matrix(held).astype(np.float64)) / len(seeds)
+        names = [k for k in sample if k != held.name]
+        train = [rows_of(k, full[k]) for k in names]
+        if stack:
+            # Out-of-fold first-stage maps of the training sets, cross-fitted within them
+            # (the held-out mesh is in none of these fits).
+            k = stack.get("folds", 4)
+            group = {nm: int.from_bytes(hashlib.sha256(nm.encode()).digest()[:4], "little") % k
+                     for nm in names}
+            oof = {}
+            for g in range(k):
+                inside = [nm for nm in names if group[nm] == g]
+                fit_on = [rows_of(nm, full[nm]) for nm in names if group[nm] != g]
+                for nm, pr in zip(inside, _fit_predict(settings, seeds, fit_on,
+                                                        [full[nm] for nm in inside]), strict=True):
+                    oof[nm] = pr
+            (first,) = _fit_predict(settings, seeds, train, [full[held.name]])
+            sig = stack.get("sigmas", [0.05, 0.1, 0.25])
+            aug = {nm: np.column_stack([full[nm], _context(nm, oof[nm], sig)]) for nm in names}
+            train = [rows_of(nm, aug[nm]) for nm in names]
+            held_x = np.column_stack([full[held.name], _context(held.name, first, sig)])
+        else:
+            held_x = full[held.name]
+        (raw,) = _fit_predict(settings, seeds, train, [held_x])
+        if cfg.get("invert") and cfg.get("target") == "zsqrt":
+            # Back from standardised sqrt(time) to time, as the model file does: t ∝
+            # (z + c)², c from the training sets only (the held-out one unseen).
+            raw = np.maximum(raw + sqrt_zero(by_name[k].time for k in names), 0.0) ** 2
         for post in cfg.get("posts", [0]):
             s = laplacian_smooth(raw, adjacency[held.name], post) if post else raw
             sv = s[held.vertices]

@@ -92,6 +92,31 @@ def test_training_is_deterministic(trained, tmp_path, capsys):
     assert again.read_bytes() == model.read_bytes()
 
 
+def test_model_predicts_time_back_from_the_standardised_sqrt_target(trained, tmp_path):
+    from workers.saliency.learned_model import load_model
+    from workers.saliency.learned_training import sqrt_zero, target
+
+    time = np.array([0.0, 0.0, 1.0, 4.0, 9.0])
+    z = target(time)
+    assert abs(z.mean()) < 1e-12 and abs(z.std() - 1.0) < 1e-12
+    c = sqrt_zero([time])
+    # Where time 0 lies on the standardised scale, and back: (z + c)² ∝ time.
+    np.testing.assert_allclose(z[0], -c)
+    back = (z + c) ** 2
+    np.testing.assert_allclose(back / back[-1], time / time[-1], atol=1e-12)
+    assert sqrt_zero([time, 4 * time, np.ones(3)]) == pytest.approx(c)  # constant: skipped
+
+    _, model = trained
+    m = load_model(model)
+    assert m.sqrt_zero is not None and m.sqrt_zero > 0
+    x = np.random.default_rng(0).normal(size=(50, len(m.features)))
+    raw = m.predict(x)
+    m.save(tmp_path / "copy.npz")
+    np.testing.assert_array_equal(load_model(tmp_path / "copy.npz").predict(x), raw)
+    m.sqrt_zero, shift = None, m.sqrt_zero
+    np.testing.assert_allclose(raw, np.maximum(m.predict(x) + shift, 0.0) ** 2)
+
+
 def test_invariant_to_translation_and_scale():
     from workers.saliency.learned import Params, compute
 

@@ -62,8 +62,10 @@ from workers.segmentation.options import IntegrateSpec
 #: had cached computed normals that the LOD then split at every corner): an LOD of
 #: an input without normals is welded, with normals of its own, ``seams_kept`` None;
 #: the segmentation's α-expansion stops when a cycle gains < 10⁻⁴ of the energy;
-#: learned's point-splat visibility and point thickness features, model retrained).
-PIPELINE_VERSION = "11"
+#: learned's point-splat visibility and point thickness features, model retrained);
+#: 12: learned's model retrained on standardised √(fixation time) per mesh and its
+#: output turned back into time, max(0, s + c)² (its maps change).
+PIPELINE_VERSION = "12"
 
 
 #: Fields the cache key never includes: they do not change a job's output.

@@ -11,10 +11,17 @@ File layout (arrays of the ``.npz``):
 - ``header``: UTF-8 JSON bytes: ``format`` (:data:`FORMAT`), ``features`` (the
   feature names in column order; must equal the code's
   :data:`workers.saliency.learned_features.FEATURE_NAMES`), ``baseline``,
-  ``training`` (what trained it).
+  ``training`` (what trained it), and ``sqrt_zero`` where the trees predict
+  standardised √time (below).
 - ``feature``, ``threshold``, ``left``, ``right``, ``value``, ``leaf``,
   ``missing_left``: the concatenated nodes of every tree (child indices are local to
   a tree); ``tree_start``: the first node of each tree.
+
+Output: the sum of the trees plus ``baseline``; in a model with ``sqrt_zero`` = c
+(trained on (√time − mean) / std per mesh), the prediction is turned back into
+fixation time up to a per-mesh scale, max(0, s + c)², c being where time 0 lies on the
+standardised scale (:func:`workers.saliency.learned_training.fit`). Files without it
+predict the trees' sum.
 """
 
 from __future__ import annotations
@@ -57,9 +64,11 @@ class TreeModel:
     missing_left: NDArray[np.bool_]
     tree_start: NDArray[np.int64]
     training: dict = field(default_factory=dict)
+    sqrt_zero: float | None = None
 
     @classmethod
-    def from_sklearn(cls, est, features: list[str], training: dict) -> TreeModel:
+    def from_sklearn(cls, est, features: list[str], training: dict,
+                     sqrt_zero: float | None = None) -> TreeModel:
         parts, starts, offset = [], [], 0
         for (predictor,) in est._predictors:
             nodes = predictor.nodes
@@ -76,20 +85,24 @@ class TreeModel:
                    left=nodes["left"].astype(np.int64), right=nodes["right"].astype(np.int64),
                    value=nodes["value"].astype(np.float64), leaf=nodes["is_leaf"].astype(bool),
                    missing_left=nodes["missing_go_to_left"].astype(bool),
-                   tree_start=np.asarray(starts, dtype=np.int64), training=training)
+                   tree_start=np.asarray(starts, dtype=np.int64), training=training,
+                   sqrt_zero=sqrt_zero)
 
     def predict(self, x: NDArray) -> NDArray[np.float64]:
         x = np.ascontiguousarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != len(self.features):
             raise ModelError(f"expected {len(self.features)} feature columns, got {x.shape}")
-        return _predict(x, self.baseline, self.feature, self.threshold, self.left, self.right,
-                        self.value, self.leaf, self.missing_left, self.tree_start)
+        s = _predict(x, self.baseline, self.feature, self.threshold, self.left, self.right,
+                     self.value, self.leaf, self.missing_left, self.tree_start)
+        return s if self.sqrt_zero is None else np.maximum(s + self.sqrt_zero, 0.0) ** 2
 
     def save(self, path: str | Path) -> None:
         """Write the model; the bytes depend only on its content (fixed zip dates)."""
-        header = json.dumps({"format": FORMAT, "features": self.features,
-                             "baseline": self.baseline, "training": self.training},
-                            sort_keys=True).encode()
+        head = {"format": FORMAT, "features": self.features, "baseline": self.baseline,
+                "training": self.training}
+        if self.sqrt_zero is not None:
+            head["sqrt_zero"] = self.sqrt_zero
+        header = json.dumps(head, sort_keys=True).encode()
         arrays = {"header": np.frombuffer(header, dtype=np.uint8), "feature": self.feature,
                   "threshold": self.threshold, "left": self.left, "right": self.right,
                   "value": self.value, "leaf": self.leaf, "missing_left": self.missing_left,
@@ -133,7 +146,9 @@ def load_model(path: str | Path, expected_features: tuple[str, ...] | None = Non
                           value=arrays["value"].astype(np.float64),
                           leaf=arrays["leaf"].astype(bool),
                           missing_left=arrays["missing_left"].astype(bool), tree_start=start,
-                          training=header.get("training", {}))
+                          training=header.get("training", {}),
+                          sqrt_zero=(None if header.get("sqrt_zero") is None
+                                     else float(header["sqrt_zero"])))
     except ModelError:
         raise
     except Exception as exc:  # zip/npy/JSON/key errors: all mean "not a usable model"

@@ -13,9 +13,15 @@ point sets) trains too: its rows are points with normals (duplicates merged), wh
 point-computable features (:func:`workers.saliency.learned_features.point_rows`) are
 filled and the rest left NaN; it weighs :data:`POINT_SET_WEIGHT` of a mesh.
 
-The target is each mesh's fixation time divided by its maximum (so every object has
-the same range whatever the number of viewers); every mesh contributes the same number
-of sampled rows and the same total weight. The sample and the trees use fixed seeds
+The target is each mesh's √time standardised within the mesh, (√time − mean) / std.
+Standardised, because the scores (AUC, LCC) compare values within one object: an
+object's overall level and spread of fixation time, which its geometry cannot predict,
+is taken out of the target instead of being fitted by the trees. √ compresses the few
+long fixation times that would otherwise dominate the squared error.
+The model turns its output back into time (up to scale) with the median over the
+training sets of where 0 lies on that scale (:func:`sqrt_zero`). Every mesh
+contributes the same number of sampled rows and the same total weight. The sample and
+the trees use fixed seeds
 (:data:`workers.saliency.learned_model.GBT_SETTINGS`) and the fit runs on one
 thread: the same data gives the same file, byte for byte, on any machine.
 """
@@ -177,9 +183,22 @@ def prepare_points(sample: PointSample) -> Prepared:
 
 
 def target(time: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The regression target of one mesh: fixation time over its maximum."""
-    top = float(time.max())
-    return time / top if top > 0 else np.zeros_like(time)
+    """The regression target of one mesh: √time standardised within the mesh,
+    (√time − mean) / std (0 where the time is constant)."""
+    r = np.sqrt(np.maximum(time, 0.0))
+    sd = float(r.std())
+    return (r - r.mean()) / sd if sd > 0 else np.zeros_like(r)
+
+
+def sqrt_zero(times: Iterable[NDArray[np.float64]]) -> float:
+    """Where time 0 lies on :func:`target`'s scale, −(0 − mean) / std of √time: the
+    median over the training sets (the model turns its output back into time with it)."""
+    ratios = []
+    for time in times:
+        r = np.sqrt(np.maximum(time, 0.0))
+        if r.std() > 0:
+            ratios.append(float(r.mean() / r.std()))
+    return float(np.median(ratios)) if ratios else 0.0
 
 
 def fit(prepared: Iterable[Prepared], exclude: Iterable[str] = ()):
@@ -192,7 +211,7 @@ def fit(prepared: Iterable[Prepared], exclude: Iterable[str] = ()):
     from workers.saliency.learned_model import GBT_SETTINGS, TreeModel
 
     skip = set(exclude)
-    xs, ys, ws, used = [], [], [], []
+    xs, ys, ws, used, times = [], [], [], [], []
     for p in sorted(prepared, key=lambda p: p.name):
         if p.name in skip:
             continue
@@ -204,6 +223,7 @@ def fit(prepared: Iterable[Prepared], exclude: Iterable[str] = ()):
                                                          replace=False))
         xs.append(p.features[p.vertices[idx]])
         ys.append(target(p.time)[idx])
+        times.append(p.time)
         ws.append(np.full(len(idx), p.weight * ROWS_PER_MESH / len(idx)))
         used.append({"name": p.name, "rows": int(len(idx)), "sha256": p.digest,
                      "weight": p.weight})
@@ -216,10 +236,10 @@ def fit(prepared: Iterable[Prepared], exclude: Iterable[str] = ()):
         est.fit(np.concatenate(xs), np.concatenate(ys), sample_weight=np.concatenate(ws))
     import sklearn
 
-    training = {"meshes": used, "settings": GBT_SETTINGS, "target": "time / max(time) per mesh",
-                "rows_per_mesh": ROWS_PER_MESH, "point_set_weight": POINT_SET_WEIGHT,
-                "scikit_learn": sklearn.__version__}
-    return TreeModel.from_sklearn(est, list(FEATURE_NAMES), training)
+    training = {"meshes": used, "settings": GBT_SETTINGS,
+                "target": "(sqrt(time) - mean) / std per mesh", "rows_per_mesh": ROWS_PER_MESH,
+                "point_set_weight": POINT_SET_WEIGHT, "scikit_learn": sklearn.__version__}
+    return TreeModel.from_sklearn(est, list(FEATURE_NAMES), training, sqrt_zero(times))
 
 
 def train_from_folder(data_dir: str | Path, exclude: Iterable[str] = (),
@@ -243,4 +263,4 @@ def train_from_folder(data_dir: str | Path, exclude: Iterable[str] = (),
 
 __all__ = ["PointSample", "Prepared", "Sample", "find_point_samples", "find_samples", "fit",
            "fixations_on_vertices", "load_mesh", "mesh_features", "prepare", "prepare_points",
-           "target", "train_from_folder"]
+           "sqrt_zero", "target", "train_from_folder"]

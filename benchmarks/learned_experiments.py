@@ -10,12 +10,28 @@ sets, none of which is one of the 17), scored on the held-out mesh with
 ``benchmarks/fidelity.py``'s ``roc_auc`` (against ``binTerm``) and Pearson LCC
 (against fixation ``time``) on the vertices that receive a fixation row.
 
-A configuration is a JSON object; keys (defaults = the shipped settings):
+A configuration is a JSON object; keys (defaults = the shipped settings, except
+``target``, whose default is the one shipped before 2026-12-24: the shipped target is
+``{"target": "zsqrt", "invert": true}``):
 
 - ``rows``: rows sampled per set (seeded by the set's name, as ``fit`` does);
 - ``gbt``: overrides of :data:`workers.saliency.learned_model.GBT_SETTINGS`;
-- ``target``: ``max`` (time / max per mesh, shipped), ``rank`` (time's rank within
-  the mesh), ``mean`` (time / mean);
+- ``target``: ``max`` (time / max per mesh, the default), ``rank`` (time's rank
+  within the mesh), ``mean`` (time / mean), ``std`` (time / std), ``z`` ((time − mean)
+  / std), ``sqrt`` (√(time / max)), ``zsqrt`` (the package's
+  :func:`~workers.saliency.learned_training.target`: (√time − mean) / std);
+- ``invert`` (with ``zsqrt``): the map turned back into time as the model file does,
+  max(0, s + c)² with c = :func:`~workers.saliency.learned_training.sqrt_zero` of the
+  training sets (AUC changes only where the clip at 0 ties values);
+- ``pos_weight``: weight of the ``binTerm``-positive rows relative to the others (each
+  set keeps its total weight);
+- ``keep``: only these feature names (or prefixes ending in ``*``), after ``drop``;
+- ``stack``: ``{"folds": k, "sigmas": [...]}``, a two-stage (auto-context) model: the
+  first stage's map, its per-set z-score and its surround means
+  (:func:`surround_mean`, Gaussian widths
+  ``sigmas``) are added as columns of a second fit; on the training sets the first
+  stage's maps are out-of-fold (k-fold cross-fitted within the training sets of the
+  fold, by name hash), so the held-out mesh is in no fit of either stage;
 - ``points``: weight of each point-only set relative to a mesh (0 = left out);
 - ``columns``: ``all`` or ``no_knn`` (without the point-neighbourhood group);
 - ``drop``: feature names (or name prefixes ending in ``*``) left out of the fit;
@@ -149,11 +165,33 @@ def _fit_predict(settings, seeds, train, predict_rows):
     return out
 
 
+def surround_mean(v: np.ndarray, values: np.ndarray, sigma: float) -> np.ndarray:
+    """Each point's Gaussian-weighted mean of ``values`` (columns) over the points
+    around it (width ``sigma``), by normalised convolution on a grid of cell sigma / 2:
+    counts and sums binned, both blurred, the ratio read back trilinearly."""
+    from scipy import ndimage
+
+    h = 0.5 * sigma
+    lo = v.min(axis=0) - 3.0 * sigma
+    dims = tuple(int(d) for d in np.ceil((v.max(axis=0) + 3.0 * sigma - lo) / h) + 1)
+    cell = np.minimum(np.floor((v - lo) / h).astype(np.int64), np.array(dims) - 1)
+    flat = np.ravel_multi_index(cell.T, dims)
+    size = int(np.prod(dims))
+    coords = ((v - lo) / h - 0.5).T
+
+    def blurred(weights):
+        grid = np.bincount(flat, weights=weights, minlength=size).astype(np.float64)
+        grid = grid.reshape(dims)
+        grid = ndimage.gaussian_filter(grid, 2.0, mode="constant", truncate=3.0)
+        return ndimage.map_coordinates(grid, coords, order=1, mode="nearest")
+
+    den = np.maximum(blurred(None), 1e-12)
+    return np.stack([blurred(values[:, j]) / den for j in range(values.shape[1])], axis=1)
+
+
 def _context(name: str, pred: np.ndarray, sigmas) -> np.ndarray:
     """Stacked model's extra columns: the first-stage map, its per-set z-score and its
     surround means at ``sigmas`` (canonical units)."""
-    from workers.saliency.learned_features import surround_mean
-
     sd = float(pred.std())
     cols = [pred, (pred - pred.mean()) / sd if sd > 0 else np.zeros_like(pred)]
     cols += [surround_mean(POSITIONS[name], pred[:, None], sg)[:, 0] for sg in sigmas]

@@ -6,8 +6,9 @@ method is the same kind of object as the visual-attention paper's SVM (000, Sec.
 — a model fitted to human interest — but fitted on whole-mesh features instead of
 conspicuity maps:
 
-    features (:mod:`.learned_features`) → gradient-boosted trees (:mod:`.learned_model`)
-    → per-vertex values, min–max normalised to [0, 1].
+    features (:mod:`.learned_features`) → gradient-boosted trees (:mod:`.learned_model`,
+    fitted to standardised √time and turned back into time) → per-vertex values,
+    min–max normalised to [0, 1].
 
 Orientation matters: people look at the top and the front of an object. ``up`` and
 ``front`` say where they are (default +Y and +Z, glTF's convention and the data's);

@@ -22,9 +22,9 @@ from concurrent.futures import ThreadPoolExecutor
 from workers.config import job_threads
 
 #: One pool per process and thread count, kept between calls: a job calls
-#: :func:`over_ranges` about a hundred times, and starting threads each time costs
-#: milliseconds apiece on a busy machine. Recreated after a fork (threads do not
-#: survive one). No lock guards it: a lock held by another thread at a fork would
+#: :func:`over_ranges` about a hundred times, and each new pool would start its
+#: threads again (a start waits until the new thread runs). Recreated after a fork
+#: (threads do not survive one). No lock guards it: a lock held by another thread at a fork would
 #: stay locked in the child, and two threads racing here only make one pool too many.
 _pool: dict[str, tuple[int, int, ThreadPoolExecutor]] = {}
 _PREFIX = "ranges"

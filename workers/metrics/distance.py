@@ -142,9 +142,8 @@ class SurfaceDistance:
     result is certified exact when the best candidate distance is at most the
     k-th proxy distance minus r₉₀ (no other triangle can be closer), and the
     query is retried with twice the candidates otherwise (doubling, not
-    quadrupling: on a 1M-face original against its 10 % LOD half of the points are
-    certified at 16 and nearly all at 32, so a step to 64 would cost twice as much
-    for the other half; benchmarks/results/job.md).
+    quadrupling: most queries that 16 candidates do not certify, 32 do, and a jump to
+    64 would cost them twice as much).
     """
 
     _MAX_LEVEL = 64

@@ -174,6 +174,22 @@ def test_bad_model_file_is_a_coded_error(trained, tmp_path, monkeypatch, content
     assert load_model(model).predict(np.zeros((2, len(load_model(model).features)))).shape == (2,)
 
 
+@pytest.mark.parametrize("field", ["sqrt_zero", "baseline", "value"])
+def test_model_with_values_that_are_not_finite_is_refused(trained, tmp_path, field):
+    from workers.saliency.learned_model import ModelError, load_model
+
+    _, model = trained
+    m = load_model(model)
+    if field == "value":
+        m.value = m.value.copy()
+        m.value[3] = np.nan
+    else:
+        setattr(m, field, float("inf"))
+    m.save(tmp_path / "bad.npz")
+    with pytest.raises(ModelError, match="not finite"):
+        load_model(tmp_path / "bad.npz")
+
+
 def test_bad_model_fails_the_job_not_the_worker(trained, tmp_path, monkeypatch):
     from workers.pipeline import run_pipeline
     from workers.spec import resolve_spec

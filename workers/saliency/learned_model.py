@@ -169,6 +169,10 @@ def load_model(path: str | Path, expected_features: tuple[str, ...] | None = Non
                   and np.all(model.left[inner] > 0) and np.all(model.right[inner] > 0))
     if not ok:
         raise ModelError(f"{path} is a damaged model file (inconsistent trees)")
+    # A NaN or infinite leaf, baseline or output shift would turn every map into NaN.
+    if not (np.isfinite(model.value).all() and np.isfinite(model.baseline)
+            and (model.sqrt_zero is None or np.isfinite(model.sqrt_zero))):
+        raise ModelError(f"{path} is a damaged model file (values that are not finite)")
     if expected_features is not None and tuple(model.features) != tuple(expected_features):
         raise ModelError(f"{path} was trained on other features than this version computes; "
                          "retrain it with `salience train-saliency`")

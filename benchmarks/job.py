@@ -382,6 +382,11 @@ def _fmt(x, nd=2):
     return "–" if x is None else f"{x:.{nd}f}"
 
 
+def _table_head(columns: list[str]) -> list[str]:
+    """A Markdown table's column row and its separator."""
+    return ["| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
+
+
 def table(runs: dict) -> str:
     lines = []
     lines.append("# The default job, stage by stage (benchmarks/job.py)\n")
@@ -478,9 +483,8 @@ def table(runs: dict) -> str:
                      "true one). At 95 % about one mean/RMS row in twenty is expected to miss; "
                      "two sampled reports from the same seed and the same distances agree "
                      "exactly.\n")
-        lines.append("| mesh | ratio | quantity | before | after | ± (95 %) | agree | "
-                     "seconds before → after | report modes |")
-        lines.append("|---|---|---|---|---|---|---|---|---|")
+        lines += _table_head(["mesh", "ratio", "quantity", "before", "after", "± (95 %)",
+                              "agree", "seconds before → after", "report modes"])
         for key, c in sorted(checks["error"].items()):
             size, ratio = key.split("@")
             modes = " → ".join(c.get("modes", ["dense", "sampled"]))
@@ -490,9 +494,8 @@ def table(runs: dict) -> str:
                              f"{c['seconds'][0]:.2f} → {c['seconds'][1]:.2f} | {modes} |")
     if checks.get("artifacts"):
         lines.append("\n## Outputs before vs after (the last run of each tree)\n")
-        lines.append("| mesh | pipeline_version | byte-identical | different bytes | "
-                     "LOD triangles the same | report.json fields that differ |")
-        lines.append("|---|---|---|---|---|---|")
+        lines += _table_head(["mesh", "pipeline_version", "byte-identical", "different bytes",
+                              "LOD triangles the same", "report.json fields that differ"])
         for size, c in checks["artifacts"].items():
             same = [n for n, ok in c["identical"].items() if ok]
             other = [n for n, ok in c["identical"].items() if not ok]
@@ -504,9 +507,8 @@ def table(runs: dict) -> str:
                          f"{diffs} |")
     if checks.get("thumbnail"):
         lines.append("\n## Thumbnail view before vs after\n")
-        lines.append("| mesh | view before | view after | score before | score after | "
-                     "after/before | within 1 % |")
-        lines.append("|---|---|---|---|---|---|---|")
+        lines += _table_head(["mesh", "view before", "view after", "score before",
+                              "score after", "after/before", "within 1 %"])
         for size, c in checks["thumbnail"].items():
             ratio = c["scores"][1] / c["scores"][0] if c["scores"][0] else 1.0
             lines.append(f"| {size} | {c['views'][0]} | {c['views'][1]} | "

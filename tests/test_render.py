@@ -138,10 +138,61 @@ def test_culled_rays_would_all_have_missed():
         cam = r.camera(az, el, 120, 90)
         hits = r.cast(cam)
         origins, directions = cam.rays()
-        full = r._scene.run(origins, directions)  # every pixel, no culling
+        full = r._scene.intersect(origins, directions)[0]  # every pixel, no culling
         np.testing.assert_array_equal(hits.face.ravel() >= 0, full >= 0)
         culled += hits.rays < cam.width * cam.height
     assert culled >= 10  # the grid culls in most views
+
+
+def test_direct_embree_hits_are_the_wrappers_hit_for_hit():
+    # workers.render.embree calls Embree's C API itself; embreex's wrapper over the
+    # same library is the reference: every ray's face, u, v and distance must agree.
+    import sys
+
+    from workers.render import embree
+
+    if sys.platform.startswith("linux"):
+        assert embree.direct_available()  # else the renderer runs the slow wrapper
+    torus = trimesh.creation.torus(1.0, 0.3, major_sections=48, minor_sections=12)
+    sliver = trimesh.Trimesh([[-1.6, -0.2, 0.9], [1.6, -0.25, 0.9], [1.6, -0.2, 0.95]],
+                             [[0, 1, 2]])
+    for mesh in (bumpy_sphere(3, direction=(1, 1, 0)), trimesh.util.concatenate([torus, sliver])):
+        r = Renderer(mesh)
+        wrapper = embree._WrapperScene(r._normalised, r.faces)
+        rng = np.random.default_rng(0)
+        for az, el in attention_views().viewpoints[::7]:
+            origins, directions = r.camera(az, el, 80, 60).rays()
+            got = r._scene.intersect(origins, directions)
+            want = wrapper.intersect(origins, directions)
+            assert (got[0] >= 0).any() and (got[0] < 0).any()
+            for a, b in zip(got, want, strict=True):
+                np.testing.assert_array_equal(a, b)
+        # Rays in every direction, one direction row shared or one per ray.
+        o = rng.normal(0, 2, (500, 3)).astype(np.float32)
+        d = rng.normal(0, 1, (500, 3)).astype(np.float32)
+        for a, b in zip(r._scene.intersect(o, d), wrapper.intersect(o, d), strict=True):
+            np.testing.assert_array_equal(a, b)
+        one = r._scene.intersect(o, d[:1])
+        for a, b in zip(one, r._scene.intersect(o, np.repeat(d[:1], len(o), axis=0)),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_views_cast_on_threads_give_the_hits_of_one_thread(monkeypatch):
+    mesh = bumpy_sphere(4, direction=(0, 1, 1))
+    r = Renderer(mesh)
+    cams = [r.camera(az, el, 300, 260) for az, el in attention_views().viewpoints[::9]]
+    monkeypatch.setenv("SALIENCE_THREADS", "1")
+    one = [r.cast(c) for c in cams]
+    monkeypatch.setenv("SALIENCE_THREADS", "4")
+    from workers.render import raycast
+
+    monkeypatch.setattr(raycast, "_CHUNK_RAYS", 4096)  # many chunks, on the pool
+    many = [r.cast(c) for c in cams]
+    for a, b in zip(one, many, strict=True):
+        np.testing.assert_array_equal(a.face, b.face)
+        np.testing.assert_array_equal(a.barycentric, b.barycentric)
+        np.testing.assert_array_equal(a.depth, b.depth)
 
 
 def test_hit_points_project_back_onto_their_pixels_and_nearest_vertex_is_nearest():

@@ -1,4 +1,5 @@
-"""CPU ray-cast renderer (Embree through ``embreex``): views, pictures, best viewpoints.
+"""CPU ray-cast renderer (Embree, :mod:`workers.render.embree`): views, pictures, best
+viewpoints.
 
 - :class:`Renderer` — one mesh's BVH, built once; :meth:`Renderer.cast` gives the
   per-pixel face ids, barycentrics and depth of a view (:class:`Hits`);

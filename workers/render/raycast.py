@@ -1,9 +1,9 @@
-"""Orthographic ray casting on Embree (through ``embreex``).
+"""Orthographic ray casting on Embree (:mod:`workers.render.embree`).
 
 One :class:`Renderer` per mesh builds Embree's BVH once; every view afterwards
 only casts rays. A view is one primary ray per pixel centre (no antialiasing;
-:func:`workers.render.image.render` can supersample), cast in two threads
-(Embree releases the GIL, so threads scale on the cores).
+:func:`workers.render.image.render` can supersample), cast on the job's threads
+(the ray loop releases the GIL, so threads scale on the cores).
 """
 
 from __future__ import annotations
@@ -196,8 +196,7 @@ class Renderer:
 
     def __init__(self, mesh: trimesh.Trimesh, frame: Frame | None = None, up: str = "y",
                  welded: bool = False):
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
+        from workers.render.embree import Scene
 
         faces = np.asarray(mesh.faces, dtype=np.int64)
         vertices = np.asarray(mesh.vertices, dtype=np.float64)
@@ -212,8 +211,7 @@ class Renderer:
         # Normalised coordinates (unit bounding sphere at the origin) keep Embree's
         # float32 arithmetic well conditioned whatever the mesh's units.
         normalised = ((vertices - centre) / radius).astype(np.float32)
-        self._scene = rtcore_scene.EmbreeScene()
-        self._geometry = TriangleMesh(self._scene, normalised, faces.astype(np.int32))
+        self._scene = Scene(normalised, faces)
         self._normalised = normalised
         self._face_normals: np.ndarray | None = None
         self._used = np.zeros(len(vertices), dtype=bool)
@@ -268,17 +266,16 @@ class Renderer:
         def run(part: slice) -> None:
             r, c = rows[part], cols[part]
             origins = base + ys[r, None] * up32 + xs[c, None] * right32
-            directions = np.broadcast_to(direction, origins.shape).copy()
-            out = self._scene.run(origins, directions, output=1)
-            hit = out["geomID"] >= 0
+            prim, u, v, tfar = self._scene.intersect(origins, direction[None, :])
+            hit = prim >= 0
             where = pix[part][hit]
-            face[where] = out["primID"][hit]
-            u, v = out["u"][hit], out["v"][hit]
+            face[where] = prim[hit]
+            u, v = u[hit], v[hit]
             bary[where, 0] = 1.0 - u - v
             bary[where, 1] = u
             bary[where, 2] = v
             # Origins sit ORIGIN_DISTANCE from the centre; the tangent plane is at 1.
-            depth[where] = (out["tfar"][hit] - (ORIGIN_DISTANCE - 1.0)) * self.frame.radius
+            depth[where] = (tfar[hit] - (ORIGIN_DISTANCE - 1.0)) * self.frame.radius
 
         n = len(pix)
         parts = [slice(i, min(i + _CHUNK_RAYS, n)) for i in range(0, n, _CHUNK_RAYS)]
@@ -314,12 +311,11 @@ class Renderer:
         for _ in range(max_hits):
             if not len(live):
                 break
-            out = self._scene.run(np.ascontiguousarray(o[live]), np.ascontiguousarray(d[live]),
-                                  output=1)
-            hit = out["geomID"] >= 0
+            prim, _, _, tfar = self._scene.intersect(o[live], d[live])
+            hit = prim >= 0
             live = live[hit]
             counts[live] += 1
-            o[live] = o[live] + d[live] * (out["tfar"][hit] + eps)[:, None]
+            o[live] = o[live] + d[live] * (tfar[hit] + eps)[:, None]
         return counts
 
     def ray_distances(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -333,10 +329,9 @@ class Renderer:
         aimed = (length[:, 0] > 0) & np.isfinite(length[:, 0])
         d = np.divide(d, length, out=np.zeros_like(d), where=aimed[:, None])
         d[~aimed] = (0.0, 0.0, 1.0)  # cast, then counted as a miss
-        out = self._scene.run(np.ascontiguousarray(o), np.ascontiguousarray(d.astype(np.float32)),
-                              output=1)
-        hit = (out["geomID"] >= 0) & aimed
-        return np.where(hit, out["tfar"].astype(np.float64) * r, np.inf)
+        prim, _, _, tfar = self._scene.intersect(o, d)
+        hit = (prim >= 0) & aimed
+        return np.where(hit, tfar.astype(np.float64) * r, np.inf)
 
     def _candidates(self, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Flat indices, rows and columns of the pixels whose rays can hit the mesh.

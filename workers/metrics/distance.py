@@ -22,12 +22,30 @@ from workers.geometry.measures import uniform_barycentric
 from workers.parallel import over_ranges
 
 
+@nb.njit(cache=True, inline="always")
+def _segment_sq(px, py, pz, a, b):
+    """Squared distance from p to the segment ab."""
+    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    apx, apy, apz = px - a[0], py - a[1], pz - a[2]
+    ee = abx * abx + aby * aby + abz * abz
+    t = 0.0
+    if ee > 0.0:
+        t = min(max((apx * abx + apy * aby + apz * abz) / ee, 0.0), 1.0)
+    dx, dy, dz = apx - t * abx, apy - t * aby, apz - t * abz
+    return dx * dx + dy * dy + dz * dz
+
+
 # Inlined into the candidate loop: as a called function each evaluation built
 # three array views (~200 ns); inlined it is ~3x faster (igea 269K faces vs its
 # 10 % LOD: error_report 11.7 s -> 4.4 s together with k = 16 below).
 @nb.njit(cache=True, inline="always")
 def _point_triangle_sq(px, py, pz, a, b, c):
-    """Squared distance from p to triangle (a, b, c) (Ericson, RTCD, Sec. 5.1.5)."""
+    """Squared distance from p to triangle (a, b, c) (Ericson, RTCD, Sec. 5.1.5).
+
+    Zero-area triangles (two equal corners, collinear corners) are measured as the
+    segments or point they are: where Ericson's method divides by an edge's or the
+    triangle's squared length, a zero one takes the limit instead of dividing.
+    """
     abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
     apx, apy, apz = px - a[0], py - a[1], pz - a[2]
@@ -48,25 +66,32 @@ def _point_triangle_sq(px, py, pz, a, b, c):
         if d3 >= 0.0 and d4 <= d3:
             qx, qy, qz = b[0], b[1], b[2]
         elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-            v = d1 / (d1 - d3)
+            # d1 - d3 = |ab|² (zero when a = b: a is the closest point)
+            v = d1 / (d1 - d3) if d1 > d3 else 0.0
             qx, qy, qz = a[0] + v * abx, a[1] + v * aby, a[2] + v * abz
         elif d6 >= 0.0 and d5 <= d6:
             qx, qy, qz = c[0], c[1], c[2]
         elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-            w = d2 / (d2 - d6)
+            w = d2 / (d2 - d6) if d2 > d6 else 0.0
             qx, qy, qz = a[0] + w * acx, a[1] + w * acy, a[2] + w * acz
         elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            e = (d4 - d3) + (d5 - d6)  # |bc|²
+            w = (d4 - d3) / e if e > 0.0 else 0.0
             qx = b[0] + w * (c[0] - b[0])
             qy = b[1] + w * (c[1] - b[1])
             qz = b[2] + w * (c[2] - b[2])
-        else:
+        elif va + vb + vc > 0.0:
             denom = 1.0 / (va + vb + vc)
             v = vb * denom
             w = vc * denom
             qx = a[0] + abx * v + acx * w
             qy = a[1] + aby * v + acy * w
             qz = a[2] + abz * v + acz * w
+        else:
+            # va + vb + vc = |ab × ac|²: a zero-area triangle (collinear corners)
+            # that rounding sent past the edge tests: its closest point is on an edge.
+            return min(_segment_sq(px, py, pz, a, b), _segment_sq(px, py, pz, b, c),
+                       _segment_sq(px, py, pz, c, a))
     dx, dy, dz = px - qx, py - qy, pz - qz
     return dx * dx + dy * dy + dz * dz
 

@@ -151,3 +151,30 @@ def test_the_same_on_one_thread_or_several(monkeypatch):
         out[threads] = SurfaceDistance(noisy)(pts)
     assert np.array_equal(out["1"], out["2"]) and np.array_equal(out["1"], out["3"])
     np.testing.assert_allclose(out["1"][:2000], brute(noisy, pts[:2000]), rtol=1e-12, atol=0)
+
+
+def test_faces_near_are_the_owners_of_the_nearest_proxies():
+    # faces_near's proxies (centroids, sub-centroids of large faces) in one k-d tree:
+    # the owners of each point's k nearest must be the faces it returns (without
+    # the duplicated faces, whose equal proxies would tie).
+    from scipy.spatial import cKDTree
+
+    from workers.metrics.distance import _proxies, _triangles
+
+    mesh = slivers_and_degenerates()
+    mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[:-9], process=False)
+    dist = SurfaceDistance(mesh)
+    tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)]
+    centroid, r = np.empty((len(tri), 3)), np.empty(len(tri))
+    _triangles(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces), centroid, r)
+    level = np.clip(np.ceil(r / np.quantile(r, 0.9)).astype(np.int64), 1, 64)
+    assert level.max() > 1  # some faces are split
+    proxies, owner = _proxies(tri, centroid, level)
+    tree = cKDTree(proxies)
+    pts = query_points(mesh, 6)[::7]
+    for k in (1, 16, 100):
+        for p in pts:
+            _, near = tree.query(p, k=k)
+            expected = np.unique(owner[np.atleast_1d(near)])
+            assert np.array_equal(dist.faces_near(p[None], k), expected)
+    assert np.array_equal(dist.faces_near(pts[:1], 10**6), np.arange(len(tri)))

@@ -3,10 +3,9 @@
 Points are sampled on one surface (its vertices plus area-uniform random points
 in its faces) and their exact distance to the other surface — to the closest
 point on any triangle, not just the closest vertex — is measured, in both
-directions. A k-d tree over triangle centroids proposes candidate triangles; a
-candidate set is accepted only when no other triangle can be closer (centroid
-distance minus the largest centroid-to-corner radius), and widened otherwise,
-so the distances are exact.
+directions. A bounding-volume hierarchy over the triangles answers each query by
+branch and bound (:class:`SurfaceDistance`), so the distances are exact: the
+minimum over every triangle.
 """
 
 from __future__ import annotations
@@ -14,9 +13,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
-from workers.config import job_threads
 from workers.geometry import bounding_box_diagonal, face_areas
 from workers.geometry.measures import uniform_barycentric
 from workers.parallel import over_ranges
@@ -96,52 +93,245 @@ def _point_triangle_sq(px, py, pz, a, b, c):
     return dx * dx + dy * dy + dz * dz
 
 
-@nb.njit(cache=True, nogil=True)
-def _min_over_candidates(points, cand, tri, best, lo, hi):
-    """Distance of points[lo:hi] to their nearest candidate triangle, into best."""
-    k = cand.shape[1]
-    for i in range(lo, hi):
-        m = np.inf
-        for j in range(k):
-            t = cand[i, j]
-            if t < 0 or t >= tri.shape[0]:
-                continue
-            d = _point_triangle_sq(
-                points[i, 0], points[i, 1], points[i, 2], tri[t, 0], tri[t, 1], tri[t, 2]
-            )
-            if d < m:
-                m = d
-        best[i] = np.sqrt(m)
+#: Most faces per leaf of the hierarchy (benchmarks/distance.py --leaf compares).
+LEAF = 8
+#: Bits of the Morton code per axis (3 x 21 = 63 bits of a uint64).
+_MORTON_BITS = 21
+#: A box is skipped when its squared distance times this exceeds the best squared
+#: distance so far: the slack keeps a triangle whose computed distance rounds below
+#: its box's computed distance from being skipped.
+_SLACK = 1.0 - 1e-10
 
 
 @nb.njit(cache=True, nogil=True)
-def _triangles(v, f, tri, centroid, r):
-    """Corners, centroid ``(a + b + c) / 3`` and radius about the centroid (the
-    largest corner distance) of each face, in one pass; bit-identical to the array
-    form (gather, mean, ``einsum`` of the corner offsets) it replaces."""
-    for i in range(f.shape[0]):
-        for k in range(3):
-            for d in range(3):
-                tri[i, k, d] = v[f[i, k], d]
+def _spread(x):
+    """The 21 low bits of x spread to every third bit (Morton code of one axis)."""
+    x = x & np.uint64(0x1FFFFF)
+    x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return x
+
+
+@nb.njit(cache=True, nogil=True)
+def _morton(v, f):
+    """Morton codes of the faces' bounding-box centres, quantised in their bounds."""
+    n = f.shape[0]
+    centre = np.empty((n, 3))
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(n):
         for d in range(3):
-            centroid[i, d] = (tri[i, 0, d] + tri[i, 1, d] + tri[i, 2, d]) / 3.0
+            a, b, c = v[f[i, 0], d], v[f[i, 1], d], v[f[i, 2], d]
+            m = 0.5 * (min(a, b, c) + max(a, b, c))
+            centre[i, d] = m
+            lo[d] = min(lo[d], m)
+            hi[d] = max(hi[d], m)
+    top = float((1 << _MORTON_BITS) - 1)
+    scale = np.empty(3)
+    for d in range(3):
+        scale[d] = top / (hi[d] - lo[d]) if hi[d] > lo[d] else 0.0
+    code = np.empty(n, dtype=np.uint64)
+    for i in range(n):
+        key = np.uint64(0)
+        for d in range(3):
+            q = np.uint64(min(max((centre[i, d] - lo[d]) * scale[d], 0.0), top))
+            key |= _spread(q) << np.uint64(d)
+        code[i] = key
+    return code
+
+
+@nb.njit(cache=True, nogil=True)
+def _split(code, lo, hi):
+    """Where to split the sorted codes[lo:hi]: at the first code with the highest bit
+    in which the run's first and last codes differ set (the halves are the two
+    halves of the smallest Morton cell holding the run), at the middle where all
+    codes are equal."""
+    a, b = code[lo], code[hi - 1]
+    if a == b:
+        return (lo + hi) // 2
+    x = a ^ b
+    bit = np.uint64(1)
+    while x > np.uint64(1):
+        x >>= np.uint64(1)
+        bit <<= np.uint64(1)
+    # first index in [lo, hi) whose code has that bit set (codes are sorted, and
+    # share every higher bit)
+    i, j = lo, hi - 1
+    while i < j:
+        m = (i + j) // 2
+        if code[m] & bit:
+            j = m
+        else:
+            i = m + 1
+    return i
+
+
+@nb.njit(cache=True, nogil=True)
+def _point_codes(points, box):
+    """Morton codes of points quantised in the box ``(min xyz, max xyz)`` (points
+    outside it clamped to it)."""
+    top = float((1 << _MORTON_BITS) - 1)
+    code = np.empty(points.shape[0], dtype=np.uint64)
+    for i in range(points.shape[0]):
+        key = np.uint64(0)
+        for d in range(3):
+            w = box[3 + d] - box[d]
+            x = (points[i, d] - box[d]) * (top / w) if w > 0 else 0.0
+            key |= _spread(np.uint64(min(max(x, 0.0), top))) << np.uint64(d)
+        code[i] = key
+    return code
+
+
+@nb.njit(cache=True, nogil=True)
+def _build(v, f, order, code, leaf):
+    """The hierarchy over the faces in Morton order (``order``, with their sorted
+    ``code``).
+
+    Returns the faces in that order, ``(n, 3)`` int32, and per node its
+    box ``(min xyz, max xyz)``, its first child (the second is the next node; -1 for
+    a leaf) and its faces ``[start, end)`` in that order. A run of more than
+    ``leaf`` faces splits as :func:`_split` says, breadth first, so a parent
+    precedes its children.
+    """
+    n = order.shape[0]
+    fs = np.empty((n, 3), dtype=np.int32)
+    for i in range(n):
+        for k in range(3):
+            fs[i, k] = f[order[i], k]
+    # np.empty, not np.full: the pages past the last node are never touched
+    size = max(2 * n - 1, 1)
+    child = np.empty(size, dtype=np.int32)
+    start = np.empty(size, dtype=np.int32)
+    end = np.empty(size, dtype=np.int32)
+    start[0], end[0] = 0, n
+    count = 1
+    i = 0
+    while i < count:
+        lo, hi = start[i], end[i]
+        child[i] = -1
+        if hi - lo > leaf:
+            mid = _split(code, lo, hi)
+            child[i] = count
+            start[count], end[count] = lo, mid
+            start[count + 1], end[count + 1] = mid, hi
+            count += 2
+        i += 1
+    box = np.empty((count, 6))
+    for i in range(count - 1, -1, -1):
+        c = child[i]
+        if c < 0:
+            for d in range(3):
+                lo_, hi_ = np.inf, -np.inf
+                for t in range(start[i], end[i]):
+                    for k in range(3):
+                        lo_ = min(lo_, v[fs[t, k], d])
+                        hi_ = max(hi_, v[fs[t, k], d])
+                box[i, d], box[i, 3 + d] = lo_, hi_
+        else:
+            for d in range(3):
+                box[i, d] = min(box[c, d], box[c + 1, d])
+                box[i, 3 + d] = max(box[c, 3 + d], box[c + 1, 3 + d])
+    return fs, box, child[:count], start[:count], end[:count]
+
+
+@nb.njit(cache=True, inline="always")
+def _box_sq(px, py, pz, box, i):
+    dx = max(box[i, 0] - px, 0.0, px - box[i, 3])
+    dy = max(box[i, 1] - py, 0.0, py - box[i, 4])
+    dz = max(box[i, 2] - pz, 0.0, pz - box[i, 5])
+    return dx * dx + dy * dy + dz * dz
+
+
+@nb.njit(cache=True, nogil=True)
+def _nearest(points, v, fs, box, child, start, end, out, lo, hi):
+    """Distance of points[lo:hi] to the nearest face, into out: depth first, the
+    nearer child first, skipping every node whose box is farther than the best face
+    so far (branch and bound; every face it skips is farther, so the minimum is the
+    minimum over all faces)."""
+    stack = np.empty(128, dtype=np.int64)
+    sdist = np.empty(128)
+    for i in range(lo, hi):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        best = np.inf
+        stack[0], sdist[0] = 0, 0.0
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            node = stack[sp]
+            if sdist[sp] * _SLACK > best:
+                continue
+            c = child[node]
+            if c < 0:
+                for t in range(start[node], end[node]):
+                    d = _point_triangle_sq(px, py, pz, v[fs[t, 0]], v[fs[t, 1]], v[fs[t, 2]])
+                    if d < best:
+                        best = d
+                continue
+            da = _box_sq(px, py, pz, box, c)
+            db = _box_sq(px, py, pz, box, c + 1)
+            near, far, dn, df = c, c + 1, da, db
+            if db < da:
+                near, far, dn, df = c + 1, c, db, da
+            if df * _SLACK <= best:
+                stack[sp], sdist[sp] = far, df
+                sp += 1
+            if dn * _SLACK <= best:
+                stack[sp], sdist[sp] = near, dn
+                sp += 1
+        out[i] = np.sqrt(best)
+
+
+@nb.njit(cache=True, nogil=True)
+def _faces_within(p, r_sq, v, fs, box, child, start, end):
+    """Positions (in Morton order) of the faces whose bounding box is within
+    ``sqrt(r_sq)`` of p."""
+    found = []
+    stack = np.empty(128, dtype=np.int64)
+    stack[0] = 0
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        node = stack[sp]
+        if _box_sq(p[0], p[1], p[2], box, node) * _SLACK > r_sq:
+            continue
+        c = child[node]
+        if c >= 0:
+            stack[sp], stack[sp + 1] = c, c + 1
+            sp += 2
+            continue
+        for t in range(start[node], end[node]):
+            dd = 0.0
+            for d in range(3):
+                a, b, c = v[fs[t, 0], d], v[fs[t, 1], d], v[fs[t, 2], d]
+                lo_, hi_ = min(a, b, c), max(a, b, c)
+                x = max(lo_ - p[d], 0.0, p[d] - hi_)
+                dd += x * x
+            if dd * _SLACK <= r_sq:
+                found.append(t)
+    return np.array(found, dtype=np.int64)
+
+
+@nb.njit(cache=True, nogil=True)
+def _triangles(v, f, centroid, r):
+    """Centroid ``(a + b + c) / 3`` and radius about the centroid (the largest corner
+    distance) of each face; bit-identical to the array form (gather, mean,
+    ``einsum`` of the corner offsets) the proxies of
+    :meth:`SurfaceDistance.faces_near` were first computed with."""
+    for i in range(f.shape[0]):
+        for d in range(3):
+            centroid[i, d] = (v[f[i, 0], d] + v[f[i, 1], d] + v[f[i, 2], d]) / 3.0
         best = 0.0
         for k in range(3):
-            dx = tri[i, k, 0] - centroid[i, 0]
-            dy = tri[i, k, 1] - centroid[i, 1]
-            dz = tri[i, k, 2] - centroid[i, 2]
+            dx = v[f[i, k], 0] - centroid[i, 0]
+            dy = v[f[i, k], 1] - centroid[i, 1]
+            dz = v[f[i, k], 2] - centroid[i, 2]
             q = (dx * dx + dz * dz) + dy * dy  # the order numpy's einsum adds them in
             if k == 0 or q > best:
                 best = q
         r[i] = np.sqrt(best)
-
-
-def _nearest_candidates(points, cand, tri) -> np.ndarray:
-    """:func:`_min_over_candidates` over all points, in chunks on the job's threads."""
-    best = np.empty(len(points))
-    over_ranges(len(points), lambda lo, hi: _min_over_candidates(points, cand, tri, best, lo, hi),
-                min_rows=5_000)  # fmt: skip
-    return best
 
 
 def _sub_centroids(level: int) -> np.ndarray:
@@ -155,78 +345,116 @@ def _sub_centroids(level: int) -> np.ndarray:
     return np.asarray(uv)
 
 
+def _proxies(tri: np.ndarray, centroid: np.ndarray, level: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Proxy points of the faces ``tri`` and the index (into ``tri``) of each one's
+    face: the centroid of a level-1 face, the L² sub-centroids of a level-L face."""
+    proxies = [centroid[level == 1]]
+    owner = [np.flatnonzero(level == 1)]
+    for lv in np.unique(level[level > 1]):
+        ids = np.flatnonzero(level == lv)
+        uv = _sub_centroids(int(lv))
+        t = tri[ids]
+        pts = (
+            t[:, None, 0, :]
+            + uv[None, :, 0:1] * (t[:, None, 1, :] - t[:, None, 0, :])
+            + uv[None, :, 1:2] * (t[:, None, 2, :] - t[:, None, 0, :])
+        )
+        proxies.append(pts.reshape(-1, 3))
+        owner.append(np.repeat(ids, len(uv)))
+    return np.vstack(proxies), np.concatenate(owner)
+
+
 class SurfaceDistance:
     """Exact point-to-surface distances to one triangle mesh, reusable across queries.
 
     Notes
     -----
-    The k-d tree holds proxy points: each triangle's centroid, or for triangles
-    larger than the 90th-percentile radius the centroids of a regular L² split
-    (L = ⌈r / r₉₀⌉), so that every point of every triangle lies within r₉₀ of one
-    of its proxies. A query's nearest proxies give candidate triangles; the
-    result is certified exact when the best candidate distance is at most the
-    k-th proxy distance minus r₉₀ (no other triangle can be closer), and the
-    query is retried with twice the candidates otherwise (doubling, not
-    quadrupling: most queries that 16 candidates do not certify, 32 do, and a jump to
-    64 would cost them twice as much).
+    A bounding-volume hierarchy over the faces, built as a linear BVH (Lauterbach
+    et al., "Fast BVH construction on GPUs", Eurographics 2009): the faces sorted by
+    the Morton code of their box centres, runs of :data:`LEAF` consecutive faces as
+    leaves, and a balanced binary tree over the leaves whose nodes split their run
+    in halves (not at the highest differing Morton bit, so that the depth is
+    ⌈log₂(n / LEAF)⌉ whatever the layout). A query descends depth first, nearer
+    child first, and skips every node whose box is farther than the best face found
+    (branch and bound): the result is the minimum of :func:`_point_triangle_sq`
+    over all faces, with no candidate count to certify or retry, and a point far
+    from the surface costs a descent like any other (a uniform grid would have to
+    search (D / h)³ cells at distance D). The faces' corners are stored in Morton
+    order, so nearby queries read nearby memory.
     """
-
-    _MAX_LEVEL = 64
 
     def __init__(self, mesh: trimesh.Trimesh):
         v = np.ascontiguousarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
         f = np.ascontiguousarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
-        self.tri = np.empty((len(f), 3, 3))
-        centroid = np.empty((len(f), 3))
-        r = np.empty(len(f))
-        _triangles(v, f, self.tri, centroid, r)
         self.n = len(f)
-        r0 = float(np.quantile(r, 0.9)) if self.n else 0.0
-        level = np.ones(self.n, dtype=np.int64)
-        if r0 > 0:
-            level = np.clip(np.ceil(r / r0).astype(np.int64), 1, self._MAX_LEVEL)
-        self.radius = float(np.max(r / level)) if self.n else 0.0
-        proxies = [centroid[level == 1]]
-        owner = [np.flatnonzero(level == 1)]
-        for lv in np.unique(level[level > 1]):
-            ids = np.flatnonzero(level == lv)
-            uv = _sub_centroids(int(lv))
-            t = self.tri[ids]
-            pts = (
-                t[:, None, 0, :]
-                + uv[None, :, 0:1] * (t[:, None, 1, :] - t[:, None, 0, :])
-                + uv[None, :, 1:2] * (t[:, None, 2, :] - t[:, None, 0, :])
-            )
-            proxies.append(pts.reshape(-1, 3))
-            owner.append(np.repeat(ids, len(uv)))
-        self.owner = np.concatenate(owner)
-        # An unbalanced tree (sliding midpoint splits) builds ~2x faster and answers
-        # these queries as fast.
-        self.tree = cKDTree(np.vstack(proxies), balanced_tree=False, compact_nodes=False)
-        self.n_proxies = len(self.owner)
+        #: face id of each position in Morton order
+        code = _morton(v, f)
+        self.order = np.argsort(code)
+        if self.n:
+            self.v = v.copy()  # not a view of the mesh's vertices: they may change
+            self.fs, self.box, self.child, self.start, self.end = _build(
+                v, f, self.order, code[self.order], LEAF)
+        self._proxy = None
 
-    def __call__(self, points: np.ndarray, k: int = 16) -> np.ndarray:
-        """Distance from each point to the surface.
-
-        ``k`` is the first number of proxies tried (16: at 8 only ~10 % of the
-        points of a 269K-face original were certified against its 10 % LOD, so
-        most queries were repeated at 32).
-        """
-        points = np.ascontiguousarray(points, dtype=np.float64)
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Distance from each point to the surface (ValueError without faces)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.empty(len(points))
-        todo = np.arange(len(points))
-        while len(todo):
-            kk = min(k, self.n_proxies)
-            cd, cand = self.tree.query(points[todo], k=kk, workers=job_threads())
-            cd = cd.reshape(len(todo), kk)
-            cand = self.owner[cand.reshape(len(todo), kk)]
-            d = _nearest_candidates(points[todo], cand, self.tri)
-            # Any triangle not among the candidates is at least this far away.
-            certain = (kk == self.n_proxies) | (d <= cd[:, -1] - self.radius)
-            out[todo[certain]] = d[certain]
-            todo = todo[~certain]
-            k *= 2
+        if not len(points):
+            return out
+        if not self.n:
+            raise ValueError("distance to a surface without faces")
+        # In Morton order, consecutive queries descend to nearby nodes and faces,
+        # which are then in cache.
+        perm = np.argsort(_point_codes(points, self.box[0]))
+        sorted_pts = points[perm]
+        dist = np.empty(len(points))
+        over_ranges(len(points), lambda lo, hi: _nearest(
+            sorted_pts, self.v, self.fs, self.box, self.child, self.start, self.end, dist, lo, hi),
+            min_rows=2_000)
+        out[perm] = dist
         return out
+
+    def faces_near(self, points: np.ndarray, k: int) -> np.ndarray:
+        """Sorted ids of the faces owning the ``k`` proxy points nearest to each point.
+
+        The proxies are each face's centroid or, for a face whose centroid radius r
+        (largest corner distance) exceeds the 90th percentile r₉₀, the centroids of
+        a regular L² split (L = ⌈r / r₉₀⌉, at most 64), so that every point of a face
+        is within ρ = max r / L of one of its proxies: "near" by proxies weighs a
+        large face by its parts. A face at distance D from p has a proxy within
+        D + ρ, so the k nearest proxies are within R = D_min + ρ once k proxies are
+        (R doubled until they are), and a proxy within R lies in a face whose box is
+        within R: the proxies of those faces are enough.
+        """
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if not self.n or not len(points) or k <= 0:
+            return np.zeros(0, dtype=np.int64)
+        if self._proxy is None:
+            centroid, r = np.empty((self.n, 3)), np.empty(self.n)
+            _triangles(self.v, self.fs, centroid, r)
+            r0 = float(np.quantile(r, 0.9))
+            level = np.ones(self.n, dtype=np.int64)
+            if r0 > 0:
+                level = np.clip(np.ceil(r / r0).astype(np.int64), 1, 64)
+            self._proxy = (centroid, level, float(np.max(r / level)))
+        centroid, level, rho = self._proxy
+        total = int(np.sum(level * level))  # proxies of all faces (L² each)
+        k = min(int(k), total)
+        faces = []
+        for p, d0 in zip(points, self(points), strict=True):
+            reach = d0 + rho
+            while True:
+                near = _faces_within(p, reach * reach, self.v, self.fs, self.box,
+                                     self.child, self.start, self.end)
+                pts, owner = _proxies(self.v[self.fs[near]], centroid[near], level[near])
+                d = np.sqrt(np.sum((pts - p) ** 2, axis=1))
+                if len(near) == self.n or np.count_nonzero(d <= reach) >= k:
+                    break
+                reach = 2 * reach if reach > 0 else max(float(np.ptp(self.box[0])), 1.0)
+            faces.append(near[owner[np.argsort(d, kind="stable")[:k]]])
+        return np.unique(self.order[np.concatenate(faces)])
 
 
 class AreaSampler:

@@ -124,9 +124,7 @@ class _Direction:
         near a spike finds it."""
         if not len(self.top_p):
             return 0.0
-        k = min(REFINE_FACES, own.n_proxies)
-        _, near = own.tree.query(self.top_p, k=k)
-        faces = np.unique(own.owner[np.asarray(near).reshape(-1)])
+        faces = own.faces_near(self.top_p, REFINE_FACES)
         ids = np.unique(self.faces[faces].ravel())
         d = other(self.vertices[ids]) / scale
         return float(max(self.top_d.max(), d.max()))

@@ -10,6 +10,12 @@ the LOD, and the LOD with points sampled on the original (``--queries`` area-uni
 points each). Build and query are timed in CPU time (all threads) and wall time, the
 best of ``--repeats``; the distances of both are compared point by point.
 
+Why a BVH and not a uniform grid over the triangles: the queries include points far
+from the surface (scan integration, animated frames), which a grid answers by
+searching (D / h)³ cells or by a second, coarser level, while a hierarchy answers
+them with the same descent as any other; and it needs no cell size fitted to the
+triangle sizes. The grid was not built and measured here.
+
 ``--leaf`` times other leaf sizes of the new hierarchy (build and query, 1M).
 
 The error report check: :func:`workers.metrics.error_report` of igea 269K against a

@@ -223,13 +223,17 @@ def _build(v, f, order, code, leaf):
     for i in range(count - 1, -1, -1):
         c = child[i]
         if c < 0:
-            for d in range(3):
-                lo_, hi_ = np.inf, -np.inf
-                for t in range(start[i], end[i]):
-                    for k in range(3):
-                        lo_ = min(lo_, v[fs[t, k], d])
-                        hi_ = max(hi_, v[fs[t, k], d])
-                box[i, d], box[i, 3 + d] = lo_, hi_
+            x0 = y0 = z0 = np.inf
+            x1 = y1 = z1 = -np.inf
+            for t in range(start[i], end[i]):
+                for k in range(3):
+                    j = fs[t, k]  # each corner read once (the vertices are not in order)
+                    x, y, z = v[j, 0], v[j, 1], v[j, 2]
+                    x0, x1 = min(x0, x), max(x1, x)
+                    y0, y1 = min(y0, y), max(y1, y)
+                    z0, z1 = min(z0, z), max(z1, z)
+            box[i, 0], box[i, 1], box[i, 2] = x0, y0, z0
+            box[i, 3], box[i, 4], box[i, 5] = x1, y1, z1
         else:
             for d in range(3):
                 box[i, d] = min(box[c, d], box[c + 1, d])
@@ -251,6 +255,7 @@ def _nearest(points, v, fs, box, child, start, end, out, lo, hi):
     nearer child first, skipping every node whose box is farther than the best face
     so far (branch and bound; every face it skips is farther, so the minimum is the
     minimum over all faces)."""
+    # The stack holds at most depth + 1 nodes: 63 bit splits plus log2(n) halvings.
     stack = np.empty(128, dtype=np.int64)
     sdist = np.empty(128)
     for i in range(lo, hi):
@@ -372,16 +377,23 @@ class SurfaceDistance:
     -----
     A bounding-volume hierarchy over the faces, built as a linear BVH (Lauterbach
     et al., "Fast BVH construction on GPUs", Eurographics 2009): the faces sorted by
-    the Morton code of their box centres, runs of :data:`LEAF` consecutive faces as
-    leaves, and a balanced binary tree over the leaves whose nodes split their run
-    in halves (not at the highest differing Morton bit, so that the depth is
-    ⌈log₂(n / LEAF)⌉ whatever the layout). A query descends depth first, nearer
+    the Morton code of their box centres, and each run of more than :data:`LEAF`
+    faces split where the highest bit in which its first and last codes differ
+    changes (Karras, "Maximizing parallelism in the construction of BVHs, octrees,
+    and k-d trees", HPG 2012; built top-down here, on one thread), in halves where
+    all its codes are equal. Splitting the sorted run in halves instead, tried
+    first, gives overlapping boxes at the jumps of the Morton curve, and a query
+    then tests many more faces. A query descends depth first, nearer
     child first, and skips every node whose box is farther than the best face found
     (branch and bound): the result is the minimum of :func:`_point_triangle_sq`
     over all faces, with no candidate count to certify or retry, and a point far
     from the surface costs a descent like any other (a uniform grid would have to
-    search (D / h)³ cells at distance D). The faces' corners are stored in Morton
-    order, so nearby queries read nearby memory.
+    search (D / h)³ cells at distance D, and its cell size h would be one more
+    setting to tune for meshes of uneven triangle sizes). The faces are kept in
+    Morton order (as vertex ids into a copy of the vertices) and the queries are
+    answered in Morton order, so consecutive queries read nearby memory. Each
+    point's result does not depend on the others, so the threads' split of the
+    points changes nothing.
     """
 
     def __init__(self, mesh: trimesh.Trimesh):

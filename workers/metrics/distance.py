@@ -320,12 +320,13 @@ def _faces_within(p, r_sq, v, fs, box, child, start, end):
 
 
 @nb.njit(cache=True, nogil=True)
-def _triangles(v, f, centroid, r):
+def _triangles(v, f, centroid, r, lo=0, hi=-1):
     """Centroid ``(a + b + c) / 3`` and radius about the centroid (the largest corner
     distance) of each face; bit-identical to the array form (gather, mean,
     ``einsum`` of the corner offsets) the proxies of
-    :meth:`SurfaceDistance.faces_near` were first computed with."""
-    for i in range(f.shape[0]):
+    :meth:`SurfaceDistance.faces_near` were first computed with. Faces lo … hi − 1
+    (default: all)."""
+    for i in range(lo, f.shape[0] if hi < 0 else hi):
         for d in range(3):
             centroid[i, d] = (v[f[i, 0], d] + v[f[i, 1], d] + v[f[i, 2], d]) / 3.0
         best = 0.0
@@ -445,7 +446,8 @@ class SurfaceDistance:
             return np.zeros(0, dtype=np.int64)
         if self._proxy is None:
             centroid, r = np.empty((self.n, 3)), np.empty(self.n)
-            _triangles(self.v, self.fs, centroid, r)
+            over_ranges(self.n, lambda lo, hi: _triangles(self.v, self.fs, centroid, r, lo, hi),
+                        min_rows=50_000)
             r0 = float(np.quantile(r, 0.9))
             level = np.ones(self.n, dtype=np.int64)
             if r0 > 0:

@@ -552,7 +552,7 @@ def targets(r: dict, peer: dict | None, size: str) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--base", default="dde41b7", help="commit of the 'before' tree")
+    ap.add_argument("--base", default="0a0acc3", help="commit of the 'before' tree")
     ap.add_argument("--trees", default="before,after")
     ap.add_argument("--after", help="commit of the 'after' tree (default: this tree)")
     ap.add_argument("--sizes", default=",".join(SIZES))

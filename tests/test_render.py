@@ -178,6 +178,18 @@ def test_direct_embree_hits_are_the_wrappers_hit_for_hit():
             np.testing.assert_array_equal(a, b)
 
 
+def test_embree_scene_refuses_faces_outside_the_vertices():
+    from workers.render.embree import Scene
+
+    v = np.eye(3, dtype=np.float32)
+    for faces in ([[0, 1, 3]], [[0, -1, 2]]):
+        with pytest.raises(ValueError, match="out of range"):
+            Scene(v, np.asarray(faces))
+    assert (Scene(v, np.asarray([[0, 1, 2]])).intersect(
+        np.full((1, 3), 0.2, np.float32) - [[0, 0, 1]], np.array([[0, 0, 1]], np.float32))[0]
+        == 0).all()
+
+
 def test_views_cast_on_threads_give_the_hits_of_one_thread(monkeypatch):
     mesh = bumpy_sphere(4, direction=(0, 1, 1))
     r = Renderer(mesh)

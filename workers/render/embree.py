@@ -172,6 +172,11 @@ class Scene:
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        faces = np.asarray(faces)
+        # Embree reads vertices by these indices without checking them: one out of
+        # range would read outside the buffer, so it is refused here.
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise ValueError("face indices out of range of the vertices")
         loaded = _loaded()
         self._fallback = None
         if loaded.lib is None:
@@ -185,7 +190,10 @@ class Scene:
         self._vertices[:3 * n] = np.asarray(vertices, dtype=np.float32).ravel()
         self._faces = np.ascontiguousarray(faces, dtype=np.uint32)
         # Embree's own threads build the BVH: as many as the job may use.
+        self._scene = None
         self._device = lib.rtcNewDevice(f"threads={job_threads()}".encode())
+        if not self._device:
+            raise RuntimeError("Embree could not create a device")
         self._scene = lib.rtcNewScene(self._device)
         lib.rtcSetSceneFlags(self._scene, _SCENE_FLAG_ROBUST)
         geometry = lib.rtcNewGeometry(self._device, _GEOMETRY_TYPE_TRIANGLE)

@@ -605,8 +605,8 @@ def test_weld_groups_are_the_equal_rows_in_first_seen_order(collide, monkeypatch
     from workers.mesh import repair
     from workers.mesh.repair import weld_groups
 
-    if collide:  # every row one hash: the collision fallback (lexsort) must agree
-        monkeypatch.setattr(repair, "_mix", lambda h: h & np.uint64(0))
+    if collide:  # every row in one hash slot: the table must tell rows apart by their bits
+        monkeypatch.setattr(repair, "_HASH_MASK", np.uint64(0))
     rng = np.random.default_rng(3)
     base = rng.normal(size=(500, 3))
     base[:20, 0] = 0.0

@@ -18,7 +18,6 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from workers.geometry.measures import face_areas
 from workers.mesh.errors import MeshError
 
 #: Faces whose area is below this fraction of the squared bounding-box diagonal
@@ -101,46 +100,27 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
     its area and break edge manifoldness.
     """
     vertices = np.asarray(input_mesh.vertices, dtype=np.float64)
-    faces = np.asarray(input_mesh.faces, dtype=np.int64)
+    faces = np.ascontiguousarray(input_mesh.faces, dtype=np.int64).reshape(-1, 3)
     n_in = len(vertices)
-    diagonal = float(np.linalg.norm(np.ptp(vertices, axis=0))) if n_in else 0.0
+    diagonal = float(np.linalg.norm(_extent(vertices))) if n_in else 0.0
 
     group, first_of_group = weld_groups(vertices, tolerance * diagonal)
     n_groups = len(first_of_group)
-    welded_faces = group[faces]
-
-    # Degenerate: a repeated index after welding, or (numerically) no area.
-    repeated = (
-        (welded_faces[:, 0] == welded_faces[:, 1])
-        | (welded_faces[:, 1] == welded_faces[:, 2])
-        | (welded_faces[:, 0] == welded_faces[:, 2])
-    )
-    degenerate = repeated | (face_areas(vertices, faces) <= ZERO_AREA_FRACTION * diagonal**2)
-
-    keep = ~degenerate
-    duplicate = np.zeros(len(faces), dtype=bool)
-    duplicate[keep] = _duplicate_rows(np.sort(welded_faces[keep], axis=1))
-    keep &= ~duplicate
-    if not keep.any():
+    face_index, surface_faces, to_surface, used, degenerate, duplicate = _clean_faces(
+        np.ascontiguousarray(vertices), faces, group, n_groups, ZERO_AREA_FRACTION * diagonal**2)
+    if len(face_index) == 0:
         raise MeshError(
             "degenerate_mesh",
             f"all {len(faces)} faces are degenerate (zero area or repeated vertices after "
             f"welding) or duplicates; nothing usable remains",
         )
-    kept = welded_faces[keep]
-
-    # Keep only referenced welded vertices; their order stays that of first
-    # appearance in the input because group ids already are.
-    used = np.zeros(n_groups, dtype=bool)
-    used[kept.ravel()] = True
-    new_index = np.full(n_groups, -1, dtype=np.int64)
-    new_index[used] = np.arange(int(used.sum()))
+    # Only referenced welded vertices, in group order, i.e. in order of first
+    # appearance in the input.
     surface_vertices = vertices[first_of_group[used]]
-    surface_faces = new_index[kept]
 
-    to_surface = new_index[group]
     orphans = to_surface < 0
-    if orphans.any():
+    n_orphans = int(np.count_nonzero(orphans))
+    if n_orphans:
         _, nearest = cKDTree(surface_vertices).query(vertices[orphans])
         to_surface[orphans] = nearest
 
@@ -151,56 +131,59 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
         "surface_vertices": int(len(surface_vertices)),
         "surface_faces": int(len(surface_faces)),
         "welded_vertices": int(n_in - n_groups),
-        "unreferenced_vertices": int(orphans.sum()),
-        "degenerate_faces": int(degenerate.sum()),
-        "duplicate_faces": int(duplicate.sum()),
+        "unreferenced_vertices": n_orphans,
+        "degenerate_faces": int(degenerate),
+        "duplicate_faces": int(duplicate),
         "weld_tolerance": float(tolerance),
         **_topology(surface_faces, len(surface_vertices)),
     }
-    return Surface(
-        mesh=surface, to_surface=to_surface, stats=stats, face_index=np.flatnonzero(keep)
-    )
+    return Surface(mesh=surface, to_surface=to_surface, stats=stats, face_index=face_index)
+
+
+@nb.njit(cache=True, nogil=True)
+def _extent(vertices):
+    """``np.ptp(vertices, axis=0)`` in one pass over the rows (numpy's column-wise
+    reduction strides across the rows once per column)."""
+    lo = vertices[0].copy()
+    hi = vertices[0].copy()
+    for i in range(vertices.shape[0]):
+        for j in range(vertices.shape[1]):
+            x = vertices[i, j]
+            if x < lo[j]:
+                lo[j] = x
+            elif x > hi[j]:
+                hi[j] = x
+    return hi - lo
+
+
+#: Mask applied to every row hash before it picks a hash-table slot. All bits by
+#: default; tests narrow it to force collisions, which the tables resolve by comparing
+#: the rows themselves, so results never depend on it.
+_HASH_MASK = np.uint64(0xFFFFFFFFFFFFFFFF)
 
 
 def weld_groups(vertices: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
     """Group id per row (ids in first-seen order) and each group's first row.
 
     Rows are equal when bit-identical (``cell`` = 0; ``-0.0`` equals ``0.0``) or
-    in the same grid cell of size ``cell``; any number of columns."""
+    in the same grid cell of size ``cell``; any number of columns.
+
+    One pass over the rows with an open-addressing hash table keyed by a hash of
+    each row's bits: a row whose equal is already in the table takes its group,
+    any other opens the next group, so ids come out in first-seen order without a
+    sort. Slots are matched by comparing the rows' bits, not the hashes."""
     n = len(vertices)
     if n == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     # Adding 0.0 turns -0.0 into 0.0 so the two compare equal row-wise; then rows are
     # equal exactly when their bit patterns are (inputs are finite).
     key = (np.round(vertices / cell) if cell > 0 else vertices) + 0.0
-    bits = np.ascontiguousarray(key, dtype=np.float64).reshape(n, -1).view(np.int64)
-    # Sorted by a 64-bit hash of each row's bits instead of a lexsort of the columns
-    # (several times faster on millions of rows); equal rows have equal hashes, and a
-    # collision (different rows, one hash) falls back to the lexsort.
-    h = np.zeros(n, dtype=np.uint64)
-    for j in range(bits.shape[1]):
-        h = _mix(h ^ bits[:, j].view(np.uint64))
-    order = np.argsort(h)
-    ordered = bits[order]
-    differ = np.any(ordered[1:] != ordered[:-1], axis=1)
-    if np.any(differ & (h[order[1:]] == h[order[:-1]])):
-        order = np.lexsort(key.reshape(n, -1).T[::-1])
-        ordered = bits[order]
-        differ = np.any(ordered[1:] != ordered[:-1], axis=1)
-    starts = np.ones(n, dtype=bool)
-    starts[1:] = differ
-    run = np.cumsum(starts) - 1
-    # Each run's first input index (the sort is not stable), then runs renumbered
-    # by it so that ids follow input order.
-    first = np.minimum.reduceat(order, np.flatnonzero(starts))
-    rank = np.empty(len(first), dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(len(first))
-    group = np.empty(n, dtype=np.int64)
-    group[order] = rank[run]
-    return group, np.sort(first)
+    bits = np.ascontiguousarray(key, dtype=np.float64).reshape(n, -1).view(np.uint64)
+    return _weld(bits, _HASH_MASK)
 
 
-def _mix(h: np.ndarray) -> np.ndarray:
+@nb.njit(inline="always")
+def _mix(h):
     """splitmix64's finaliser (uint64, wrapping), after adding the golden ratio."""
     h = h + np.uint64(0x9E3779B97F4A7C15)
     h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
@@ -208,64 +191,199 @@ def _mix(h: np.ndarray) -> np.ndarray:
     return h ^ (h >> np.uint64(31))
 
 
-def _duplicate_rows(rows: np.ndarray) -> np.ndarray:
-    """True for each row equal to an earlier row."""
-    if len(rows) == 0:
-        return np.zeros(0, dtype=bool)
-    rows = np.asarray(rows)
-    base = int(rows.max()) + 1 if rows.size else 1
-    same = np.zeros(len(rows), dtype=bool)
-    if rows.dtype.kind in "iu" and rows.min() >= 0 and base ** rows.shape[1] < 2**63:
-        # Non-negative integer rows that fit one int64 key: one stable sort of the
-        # keys instead of a lexsort of the columns (several times faster).
-        key = np.zeros(len(rows), dtype=np.int64)
-        for k in range(rows.shape[1]):
-            key = key * base + rows[:, k]
-        order = np.argsort(key, kind="stable")
-        ordered = key[order]
-        same[1:] = ordered[1:] == ordered[:-1]
-    else:
-        order = np.lexsort(rows.T[::-1])
-        ordered = rows[order]
-        same[1:] = np.all(ordered[1:] == ordered[:-1], axis=1)
-    duplicate = np.zeros(len(rows), dtype=bool)
-    # Stable sort: within a run the first element is the earliest row, so all
-    # later members of the run are the duplicates.
-    duplicate[order] = same
-    return duplicate
+@nb.njit(inline="always")
+def _table_size(n):
+    """Smallest power of two at least twice ``n`` (load factor at most ½)."""
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    return size
+
+
+@nb.njit(cache=True, nogil=True)
+def _weld(bits, mask):
+    """:func:`weld_groups` on the rows' bits (uint64, one row per vertex)."""
+    n, d = bits.shape
+    size = _table_size(n)
+    slot_mask = np.uint64(size - 1)
+    table = np.full(size, -1, dtype=np.int64)  # group id whose first row hashed here
+    group = np.empty(n, dtype=np.int64)
+    first = np.empty(n, dtype=np.int64)
+    count = 0
+    for i in range(n):
+        h = np.uint64(0)
+        for j in range(d):
+            h = _mix(h ^ bits[i, j])
+        slot = (h & mask) & slot_mask
+        while True:
+            g = table[slot]
+            if g < 0:
+                table[slot] = count
+                first[count] = i
+                group[i] = count
+                count += 1
+                break
+            r = first[g]
+            same = True
+            for j in range(d):
+                if bits[r, j] != bits[i, j]:
+                    same = False
+                    break
+            if same:
+                group[i] = g
+                break
+            slot = (slot + np.uint64(1)) & slot_mask
+    return group, first[:count].copy()
+
+
+@nb.njit(cache=True, nogil=True)
+def _clean_faces(vertices, faces, group, n_groups, min_area):
+    """The faces :func:`prepare_surface` keeps and the vertices they use.
+
+    A face is degenerate when two corners weld to one vertex or its area (the same
+    float64 expression as :func:`workers.geometry.measures.face_areas`) is at most
+    ``min_area``. Of the others, a face whose welded corners, as a set, are those
+    of an earlier one is a duplicate: the faces are bucketed by their lowest corner
+    (a counting sort, which keeps face order within a bucket and, unlike a hash,
+    the mesh's locality), and each is compared with the earlier faces of its bucket
+    on its two other corners (pairwise in small buckets, a stable sort in large
+    ones, so that a fan around one vertex stays O(m log m)).
+
+    Returns the kept faces' input indices, their corners renumbered to the used
+    groups (in group order), each input vertex's surface vertex (−1 when no kept
+    face uses its group), the used groups, and the degenerate and duplicate counts.
+    """
+    m = faces.shape[0]
+    cand = np.empty((m, 3), dtype=np.int64)  # welded corners of non-degenerate faces
+    cand_face = np.empty(m, dtype=np.int64)
+    start = np.zeros(n_groups + 1, dtype=np.int64)
+    n_cand = 0
+    degenerate = 0
+    for f in range(m):
+        p, q, r = faces[f, 0], faces[f, 1], faces[f, 2]
+        a, b, c = group[p], group[q], group[r]
+        if a == b or b == c or a == c:
+            degenerate += 1
+            continue
+        e1x, e1y, e1z = (vertices[q, 0] - vertices[p, 0], vertices[q, 1] - vertices[p, 1],
+                         vertices[q, 2] - vertices[p, 2])
+        e2x, e2y, e2z = (vertices[r, 0] - vertices[p, 0], vertices[r, 1] - vertices[p, 1],
+                         vertices[r, 2] - vertices[p, 2])
+        cx = e1y * e2z - e1z * e2y
+        cy = e1z * e2x - e1x * e2z
+        cz = e1x * e2y - e1y * e2x
+        if 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz) <= min_area:
+            degenerate += 1
+            continue
+        cand[n_cand, 0] = a
+        cand[n_cand, 1] = b
+        cand[n_cand, 2] = c
+        cand_face[n_cand] = f
+        start[min(a, min(b, c)) + 1] += 1
+        n_cand += 1
+
+    for g in range(n_groups):
+        start[g + 1] += start[g]
+    fill = start[:-1].copy()
+    order = np.empty(n_cand, dtype=np.int64)
+    for k in range(n_cand):
+        lo = min(cand[k, 0], min(cand[k, 1], cand[k, 2]))
+        order[fill[lo]] = k
+        fill[lo] += 1
+
+    duplicate = np.zeros(n_cand, dtype=np.bool_)
+    n_duplicate = 0
+    for lo in range(n_groups):
+        s, e = start[lo], start[lo + 1]
+        if e - s <= 16:
+            for i in range(s + 1, e):
+                k = order[i]
+                hi = max(cand[k, 0], max(cand[k, 1], cand[k, 2]))
+                mid = cand[k, 0] + cand[k, 1] + cand[k, 2] - lo - hi
+                for j in range(s, i):
+                    o = order[j]
+                    o_hi = max(cand[o, 0], max(cand[o, 1], cand[o, 2]))
+                    if o_hi == hi and cand[o, 0] + cand[o, 1] + cand[o, 2] - lo - o_hi == mid:
+                        duplicate[k] = True
+                        n_duplicate += 1
+                        break
+        else:
+            key = np.empty(e - s, dtype=np.int64)
+            for i in range(s, e):
+                k = order[i]
+                hi = max(cand[k, 0], max(cand[k, 1], cand[k, 2]))
+                key[i - s] = (cand[k, 0] + cand[k, 1] + cand[k, 2] - lo - hi) * n_groups + hi
+            by_key = np.argsort(key, kind="mergesort")
+            for i in range(1, e - s):
+                if key[by_key[i]] == key[by_key[i - 1]]:
+                    duplicate[order[s + by_key[i]]] = True
+                    n_duplicate += 1
+
+    n_kept = n_cand - n_duplicate
+    face_index = np.empty(n_kept, dtype=np.int64)
+    used = np.zeros(n_groups, dtype=np.bool_)
+    j = 0
+    for k in range(n_cand):
+        if not duplicate[k]:
+            face_index[j] = cand_face[k]
+            cand[j, 0] = cand[k, 0]
+            cand[j, 1] = cand[k, 1]
+            cand[j, 2] = cand[k, 2]
+            used[cand[k, 0]] = True
+            used[cand[k, 1]] = True
+            used[cand[k, 2]] = True
+            j += 1
+    new_index = np.full(n_groups, -1, dtype=np.int64)
+    used_groups = np.empty(n_groups, dtype=np.int64)
+    n_used = 0
+    for g in range(n_groups):
+        if used[g]:
+            new_index[g] = n_used
+            used_groups[n_used] = g
+            n_used += 1
+    surface_faces = np.empty((n_kept, 3), dtype=np.int64)
+    for k in range(n_kept):
+        for c in range(3):
+            surface_faces[k, c] = new_index[cand[k, c]]
+    to_surface = np.empty(len(group), dtype=np.int64)
+    for i in range(len(group)):
+        to_surface[i] = new_index[group[i]]
+    return (face_index, surface_faces, to_surface, used_groups[:n_used].copy(), degenerate,
+            n_duplicate)
 
 
 def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
     """Components and edge statistics of a triangle list: components of the vertex
     graph (a vertex no face uses is one of its own), edges of one face (boundary)
     and of three or more (non-manifold)."""
-    code, n_components = _edge_codes_and_components(
+    n_components, boundary, non_manifold = _edge_statistics(
         np.ascontiguousarray(faces, dtype=np.int64), int(n_vertices))
-    code.sort()
-    starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
-    counts = np.diff(np.r_[starts, len(code)])
-    boundary = int((counts == 1).sum())
-    non_manifold = int((counts > 2).sum())
     return {
         "components": int(n_components),
-        "boundary_edges": boundary,
-        "non_manifold_edges": non_manifold,
+        "boundary_edges": int(boundary),
+        "non_manifold_edges": int(non_manifold),
         "is_watertight": bool(boundary == 0 and non_manifold == 0),
     }
 
 
 @nb.njit(cache=True, nogil=True)
-def _edge_codes_and_components(faces, n):
-    """Each face corner's edge to the next corner as ``min · n + max``, and the number
-    of connected components of the vertex graph (union–find with path halving)."""
+def _edge_statistics(faces, n):
+    """Components of the vertex graph (union–find with path halving), and the number
+    of edges used by exactly one face corner and by three or more.
+
+    Each corner's edge to the next corner is bucketed by its lower vertex (a
+    counting sort); within a bucket the higher vertices are counted with a per-vertex
+    stamp, so every edge's multiplicity comes out in linear time."""
     m = faces.shape[0]
-    code = np.empty(3 * m, dtype=np.int64)
+    start = np.zeros(n + 1, dtype=np.int64)
     parent = np.arange(n)
     components = n
     for f in range(m):
         for k in range(3):
             a, b = faces[f, k], faces[f, (k + 1) % 3]
-            code[3 * f + k] = min(a, b) * n + max(a, b)
+            start[min(a, b) + 1] += 1
+            if k == 2:
+                continue  # the first two edges already joined the face's corners
             while parent[a] != a:
                 parent[a] = parent[parent[a]]
                 a = parent[a]
@@ -275,4 +393,34 @@ def _edge_codes_and_components(faces, n):
             if a != b:
                 parent[max(a, b)] = min(a, b)
                 components -= 1
-    return code, components
+    for v in range(n):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    other = np.empty(3 * m, dtype=np.int64)
+    for f in range(m):
+        for k in range(3):
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            lo = min(a, b)
+            other[fill[lo]] = max(a, b)
+            fill[lo] += 1
+    stamp = np.full(n, -1, dtype=np.int64)
+    count = np.zeros(n, dtype=np.int64)
+    boundary = 0
+    non_manifold = 0
+    for v in range(n):
+        for i in range(start[v], start[v + 1]):
+            b = other[i]
+            if stamp[b] != v:
+                stamp[b] = v
+                count[b] = 1
+            else:
+                count[b] += 1
+        for i in range(start[v], start[v + 1]):
+            b = other[i]
+            if stamp[b] == v:
+                stamp[b] = -1  # tallied
+                if count[b] == 1:
+                    boundary += 1
+                elif count[b] > 2:
+                    non_manifold += 1
+    return components, boundary, non_manifold

@@ -106,18 +106,16 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
 
     group, first_of_group = weld_groups(vertices, tolerance * diagonal)
     n_groups = len(first_of_group)
-    face_index, surface_faces, to_surface, used, degenerate, duplicate = _clean_faces(
-        np.ascontiguousarray(vertices), faces, group, n_groups, ZERO_AREA_FRACTION * diagonal**2)
+    vertices = np.ascontiguousarray(vertices)
+    face_index, surface_faces, to_surface, surface_vertices, degenerate, duplicate = _clean_faces(
+        vertices, faces, group, first_of_group, ZERO_AREA_FRACTION * diagonal**2,
+        _index_type(max(n_in, 3 * len(faces))))
     if len(face_index) == 0:
         raise MeshError(
             "degenerate_mesh",
             f"all {len(faces)} faces are degenerate (zero area or repeated vertices after "
             f"welding) or duplicates; nothing usable remains",
         )
-    # Only referenced welded vertices, in group order, i.e. in order of first
-    # appearance in the input.
-    surface_vertices = vertices[first_of_group[used]]
-
     orphans = to_surface < 0
     n_orphans = int(np.count_nonzero(orphans))
     if n_orphans:
@@ -179,7 +177,14 @@ def weld_groups(vertices: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarr
     # equal exactly when their bit patterns are (inputs are finite).
     key = (np.round(vertices / cell) if cell > 0 else vertices) + 0.0
     bits = np.ascontiguousarray(key, dtype=np.float64).reshape(n, -1).view(np.uint64)
-    return _weld(bits, _HASH_MASK)
+    return _weld(bits, _HASH_MASK, _index_type(n))
+
+
+def _index_type(count: int) -> np.ndarray:
+    """An empty array of the narrowest integer type that indexes ``count`` items: the
+    kernels keep their scratch arrays in it, which halves their memory traffic on any
+    mesh below 2³¹ items."""
+    return np.empty(0, dtype=np.int32 if count < 2**31 - 1 else np.int64)
 
 
 @nb.njit(inline="always")
@@ -201,12 +206,13 @@ def _table_size(n):
 
 
 @nb.njit(cache=True, nogil=True)
-def _weld(bits, mask):
-    """:func:`weld_groups` on the rows' bits (uint64, one row per vertex)."""
+def _weld(bits, mask, like):
+    """:func:`weld_groups` on the rows' bits (uint64, one row per vertex); the table
+    holds ``like``'s integer type."""
     n, d = bits.shape
     size = _table_size(n)
     slot_mask = np.uint64(size - 1)
-    table = np.full(size, -1, dtype=np.int64)  # group id whose first row hashed here
+    table = np.full(size, -1, dtype=like.dtype)  # group id whose first row hashed here
     group = np.empty(n, dtype=np.int64)
     first = np.empty(n, dtype=np.int64)
     count = 0
@@ -237,7 +243,7 @@ def _weld(bits, mask):
 
 
 @nb.njit(cache=True, nogil=True)
-def _clean_faces(vertices, faces, group, n_groups, min_area):
+def _clean_faces(vertices, faces, group, first_of_group, min_area, like):
     """The faces :func:`prepare_surface` keeps and the vertices they use.
 
     A face is degenerate when two corners weld to one vertex or its area (the same
@@ -246,17 +252,21 @@ def _clean_faces(vertices, faces, group, n_groups, min_area):
     of an earlier one is a duplicate: the faces are bucketed by their lowest corner
     (a counting sort, which keeps face order within a bucket and, unlike a hash,
     the mesh's locality), and each is compared with the earlier faces of its bucket
-    on its two other corners (pairwise in small buckets, a stable sort in large
-    ones, so that a fan around one vertex stays O(m log m)).
+    on its two other corners, packed into one key stored in the bucket (pairwise in
+    small buckets, a stable sort in large ones, so that a fan around one vertex
+    stays O(m log m)). Scratch arrays hold ``like``'s integer type.
 
     Returns the kept faces' input indices, their corners renumbered to the used
-    groups (in group order), each input vertex's surface vertex (−1 when no kept
-    face uses its group), the used groups, and the degenerate and duplicate counts.
+    groups (in group order, i.e. in order of first appearance in the input), each
+    input vertex's surface vertex (−1 when no kept face uses its group), the surface
+    vertices (each used group's first input row), and the degenerate and duplicate
+    counts.
     """
     m = faces.shape[0]
-    cand = np.empty((m, 3), dtype=np.int64)  # welded corners of non-degenerate faces
-    cand_face = np.empty(m, dtype=np.int64)
-    start = np.zeros(n_groups + 1, dtype=np.int64)
+    n_groups = len(first_of_group)
+    cand = np.empty((m, 3), dtype=like.dtype)  # welded corners of non-degenerate faces
+    cand_face = np.empty(m, dtype=like.dtype)
+    start = np.zeros(n_groups + 1, dtype=like.dtype)
     n_cand = 0
     degenerate = 0
     for f in range(m):
@@ -285,10 +295,14 @@ def _clean_faces(vertices, faces, group, n_groups, min_area):
     for g in range(n_groups):
         start[g + 1] += start[g]
     fill = start[:-1].copy()
-    order = np.empty(n_cand, dtype=np.int64)
+    bucket_key = np.empty(n_cand, dtype=np.int64)  # middle · n_groups + highest corner
+    bucket_face = np.empty(n_cand, dtype=like.dtype)  # candidate index
     for k in range(n_cand):
-        lo = min(cand[k, 0], min(cand[k, 1], cand[k, 2]))
-        order[fill[lo]] = k
+        a, b, c = np.int64(cand[k, 0]), np.int64(cand[k, 1]), np.int64(cand[k, 2])
+        lo, hi = min(a, min(b, c)), max(a, max(b, c))
+        i = fill[lo]
+        bucket_key[i] = (a + b + c - lo - hi) * n_groups + hi
+        bucket_face[i] = k
         fill[lo] += 1
 
     duplicate = np.zeros(n_cand, dtype=np.bool_)
@@ -297,26 +311,16 @@ def _clean_faces(vertices, faces, group, n_groups, min_area):
         s, e = start[lo], start[lo + 1]
         if e - s <= 16:
             for i in range(s + 1, e):
-                k = order[i]
-                hi = max(cand[k, 0], max(cand[k, 1], cand[k, 2]))
-                mid = cand[k, 0] + cand[k, 1] + cand[k, 2] - lo - hi
                 for j in range(s, i):
-                    o = order[j]
-                    o_hi = max(cand[o, 0], max(cand[o, 1], cand[o, 2]))
-                    if o_hi == hi and cand[o, 0] + cand[o, 1] + cand[o, 2] - lo - o_hi == mid:
-                        duplicate[k] = True
+                    if bucket_key[j] == bucket_key[i]:
+                        duplicate[bucket_face[i]] = True
                         n_duplicate += 1
                         break
         else:
-            key = np.empty(e - s, dtype=np.int64)
-            for i in range(s, e):
-                k = order[i]
-                hi = max(cand[k, 0], max(cand[k, 1], cand[k, 2]))
-                key[i - s] = (cand[k, 0] + cand[k, 1] + cand[k, 2] - lo - hi) * n_groups + hi
-            by_key = np.argsort(key, kind="mergesort")
+            by_key = np.argsort(bucket_key[s:e], kind="mergesort")
             for i in range(1, e - s):
-                if key[by_key[i]] == key[by_key[i - 1]]:
-                    duplicate[order[s + by_key[i]]] = True
+                if bucket_key[s + by_key[i]] == bucket_key[s + by_key[i - 1]]:
+                    duplicate[bucket_face[s + by_key[i]]] = True
                     n_duplicate += 1
 
     n_kept = n_cand - n_duplicate
@@ -348,8 +352,10 @@ def _clean_faces(vertices, faces, group, n_groups, min_area):
     to_surface = np.empty(len(group), dtype=np.int64)
     for i in range(len(group)):
         to_surface[i] = new_index[group[i]]
-    return (face_index, surface_faces, to_surface, used_groups[:n_used].copy(), degenerate,
-            n_duplicate)
+    surface_vertices = np.empty((n_used, vertices.shape[1]), dtype=vertices.dtype)
+    for u in range(n_used):
+        surface_vertices[u] = vertices[first_of_group[used_groups[u]]]
+    return face_index, surface_faces, to_surface, surface_vertices, degenerate, n_duplicate
 
 
 def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
@@ -357,7 +363,8 @@ def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
     graph (a vertex no face uses is one of its own), edges of one face (boundary)
     and of three or more (non-manifold)."""
     n_components, boundary, non_manifold = _edge_statistics(
-        np.ascontiguousarray(faces, dtype=np.int64), int(n_vertices))
+        np.ascontiguousarray(faces, dtype=np.int64), int(n_vertices),
+        _index_type(max(int(n_vertices), 3 * len(faces))))
     return {
         "components": int(n_components),
         "boundary_edges": int(boundary),
@@ -367,16 +374,17 @@ def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
 
 
 @nb.njit(cache=True, nogil=True)
-def _edge_statistics(faces, n):
+def _edge_statistics(faces, n, like):
     """Components of the vertex graph (union–find with path halving), and the number
     of edges used by exactly one face corner and by three or more.
 
     Each corner's edge to the next corner is bucketed by its lower vertex (a
     counting sort); within a bucket the higher vertices are counted with a per-vertex
-    stamp, so every edge's multiplicity comes out in linear time."""
+    stamp, so every edge's multiplicity comes out in linear time. Scratch arrays hold
+    ``like``'s integer type."""
     m = faces.shape[0]
-    start = np.zeros(n + 1, dtype=np.int64)
-    parent = np.arange(n)
+    start = np.zeros(n + 1, dtype=like.dtype)
+    parent = np.arange(n).astype(like.dtype)
     components = n
     for f in range(m):
         for k in range(3):
@@ -396,15 +404,15 @@ def _edge_statistics(faces, n):
     for v in range(n):
         start[v + 1] += start[v]
     fill = start[:-1].copy()
-    other = np.empty(3 * m, dtype=np.int64)
+    other = np.empty(3 * m, dtype=like.dtype)
     for f in range(m):
         for k in range(3):
             a, b = faces[f, k], faces[f, (k + 1) % 3]
             lo = min(a, b)
             other[fill[lo]] = max(a, b)
             fill[lo] += 1
-    stamp = np.full(n, -1, dtype=np.int64)
-    count = np.zeros(n, dtype=np.int64)
+    stamp = np.full(n, -1, dtype=like.dtype)
+    count = np.zeros(n, dtype=like.dtype)
     boundary = 0
     non_manifold = 0
     for v in range(n):

@@ -19,6 +19,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from workers.mesh.errors import MeshError
+from workers.parallel import over_ranges
 
 #: Faces whose area is below this fraction of the squared bounding-box diagonal
 #: count as zero-area. Far below any real face (a 4M-face mesh averages ~1e-7),
@@ -104,12 +105,16 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
     n_in = len(vertices)
     diagonal = float(np.linalg.norm(_extent(vertices))) if n_in else 0.0
 
-    group, first_of_group = weld_groups(vertices, tolerance * diagonal)
-    n_groups = len(first_of_group)
     vertices = np.ascontiguousarray(vertices)
+    # The zero-area test needs no weld: it runs beside it.
+    small = np.empty(len(faces), dtype=np.bool_)
+    welded: list[tuple[np.ndarray, np.ndarray]] = []
+    _concurrently(lambda: welded.append(weld_groups(vertices, tolerance * diagonal)),
+                  lambda: _small_faces(vertices, faces, ZERO_AREA_FRACTION * diagonal**2, small))
+    group, first_of_group = welded[0]
+    n_groups = len(first_of_group)
     face_index, surface_faces, to_surface, surface_vertices, degenerate, duplicate = _clean_faces(
-        vertices, faces, group, first_of_group, ZERO_AREA_FRACTION * diagonal**2,
-        _index_type(max(n_in, 3 * len(faces))))
+        vertices, faces, group, first_of_group, small, _index_type(max(n_in, 3 * len(faces))))
     if len(face_index) == 0:
         raise MeshError(
             "degenerate_mesh",
@@ -136,6 +141,30 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
         **_topology(surface_faces, len(surface_vertices)),
     }
     return Surface(mesh=surface, to_surface=to_surface, stats=stats, face_index=face_index)
+
+
+def _concurrently(*tasks) -> None:
+    """Run the callables (nogil kernels) on the job's threads, one each; on one thread
+    one after the other. Each writes its own outputs, so results do not depend on
+    the thread count."""
+    over_ranges(len(tasks), lambda lo, hi: [tasks[i]() for i in range(lo, hi)])
+
+
+@nb.njit(cache=True, nogil=True)
+def _small_faces(vertices, faces, min_area, out):
+    """``out[f]``: face f's area (the float64 expression of
+    :func:`workers.geometry.measures.face_areas`, evaluated the same way) is at most
+    ``min_area``."""
+    for f in range(faces.shape[0]):
+        p, q, r = faces[f, 0], faces[f, 1], faces[f, 2]
+        e1x, e1y, e1z = (vertices[q, 0] - vertices[p, 0], vertices[q, 1] - vertices[p, 1],
+                         vertices[q, 2] - vertices[p, 2])
+        e2x, e2y, e2z = (vertices[r, 0] - vertices[p, 0], vertices[r, 1] - vertices[p, 1],
+                         vertices[r, 2] - vertices[p, 2])
+        cx = e1y * e2z - e1z * e2y
+        cy = e1z * e2x - e1x * e2z
+        cz = e1x * e2y - e1y * e2x
+        out[f] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz) <= min_area
 
 
 @nb.njit(cache=True, nogil=True)
@@ -243,18 +272,18 @@ def _weld(bits, mask, like):
 
 
 @nb.njit(cache=True, nogil=True)
-def _clean_faces(vertices, faces, group, first_of_group, min_area, like):
+def _clean_faces(vertices, faces, group, first_of_group, small, like):
     """The faces :func:`prepare_surface` keeps and the vertices they use.
 
-    A face is degenerate when two corners weld to one vertex or its area (the same
-    float64 expression as :func:`workers.geometry.measures.face_areas`) is at most
-    ``min_area``. Of the others, a face whose welded corners, as a set, are those
-    of an earlier one is a duplicate: the faces are bucketed by their lowest corner
-    (a counting sort, which keeps face order within a bucket and, unlike a hash,
-    the mesh's locality), and each is compared with the earlier faces of its bucket
-    on its two other corners, packed into one key stored in the bucket (pairwise in
-    small buckets, a stable sort in large ones, so that a fan around one vertex
-    stays O(m log m)). Scratch arrays hold ``like``'s integer type.
+    A face is degenerate when ``small`` marks it (zero area, :func:`_small_faces`)
+    or two corners weld to one vertex. Of the others, a face whose welded corners,
+    as a set, are those of an earlier one is a duplicate: the faces are bucketed by
+    their lowest corner (a counting sort, which keeps face order within a bucket
+    and, unlike a hash, the mesh's locality), and each is compared with the earlier
+    faces of its bucket on its two other corners, packed into one key stored in the
+    bucket (pairwise in small buckets, a stable sort in large ones, so that a fan
+    around one vertex stays O(m log m)). Scratch arrays hold ``like``'s integer
+    type.
 
     Returns the kept faces' input indices, their corners renumbered to the used
     groups (in group order, i.e. in order of first appearance in the input), each
@@ -270,19 +299,11 @@ def _clean_faces(vertices, faces, group, first_of_group, min_area, like):
     n_cand = 0
     degenerate = 0
     for f in range(m):
-        p, q, r = faces[f, 0], faces[f, 1], faces[f, 2]
-        a, b, c = group[p], group[q], group[r]
-        if a == b or b == c or a == c:
+        if small[f]:
             degenerate += 1
             continue
-        e1x, e1y, e1z = (vertices[q, 0] - vertices[p, 0], vertices[q, 1] - vertices[p, 1],
-                         vertices[q, 2] - vertices[p, 2])
-        e2x, e2y, e2z = (vertices[r, 0] - vertices[p, 0], vertices[r, 1] - vertices[p, 1],
-                         vertices[r, 2] - vertices[p, 2])
-        cx = e1y * e2z - e1z * e2y
-        cy = e1z * e2x - e1x * e2z
-        cz = e1x * e2y - e1y * e2x
-        if 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz) <= min_area:
+        a, b, c = group[faces[f, 0]], group[faces[f, 1]], group[faces[f, 2]]
+        if a == b or b == c or a == c:
             degenerate += 1
             continue
         cand[n_cand, 0] = a
@@ -362,11 +383,15 @@ def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
     """Components and edge statistics of a triangle list: components of the vertex
     graph (a vertex no face uses is one of its own), edges of one face (boundary)
     and of three or more (non-manifold)."""
-    n_components, boundary, non_manifold = _edge_statistics(
-        np.ascontiguousarray(faces, dtype=np.int64), int(n_vertices),
-        _index_type(max(int(n_vertices), 3 * len(faces))))
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    n = int(n_vertices)
+    like = _index_type(max(n, 3 * len(faces)))
+    out: dict[str, Any] = {}
+    _concurrently(lambda: out.update(components=_components(faces, n, like)),
+                  lambda: out.update(edges=_edge_counts(faces, n, like)))
+    boundary, non_manifold = out["edges"]
     return {
-        "components": int(n_components),
+        "components": int(out["components"]),
         "boundary_edges": int(boundary),
         "non_manifold_edges": int(non_manifold),
         "is_watertight": bool(boundary == 0 and non_manifold == 0),
@@ -374,24 +399,14 @@ def _topology(faces: np.ndarray, n_vertices: int) -> dict[str, Any]:
 
 
 @nb.njit(cache=True, nogil=True)
-def _edge_statistics(faces, n, like):
-    """Components of the vertex graph (union–find with path halving), and the number
-    of edges used by exactly one face corner and by three or more.
-
-    Each corner's edge to the next corner is bucketed by its lower vertex (a
-    counting sort); within a bucket the higher vertices are counted with a per-vertex
-    stamp, so every edge's multiplicity comes out in linear time. Scratch arrays hold
-    ``like``'s integer type."""
-    m = faces.shape[0]
-    start = np.zeros(n + 1, dtype=like.dtype)
+def _components(faces, n, like):
+    """Connected components of the vertex graph: union–find with path halving over
+    each face's first two edges (which join all three corners)."""
     parent = np.arange(n).astype(like.dtype)
     components = n
-    for f in range(m):
-        for k in range(3):
-            a, b = faces[f, k], faces[f, (k + 1) % 3]
-            start[min(a, b) + 1] += 1
-            if k == 2:
-                continue  # the first two edges already joined the face's corners
+    for f in range(faces.shape[0]):
+        for k in range(2):
+            a, b = faces[f, k], faces[f, k + 1]
             while parent[a] != a:
                 parent[a] = parent[parent[a]]
                 a = parent[a]
@@ -401,6 +416,24 @@ def _edge_statistics(faces, n, like):
             if a != b:
                 parent[max(a, b)] = min(a, b)
                 components -= 1
+    return components
+
+
+@nb.njit(cache=True, nogil=True)
+def _edge_counts(faces, n, like):
+    """The number of edges used by exactly one face corner (boundary) and by three or
+    more (non-manifold).
+
+    Each corner's edge to the next corner is bucketed by its lower vertex (a
+    counting sort); within a bucket the higher vertices are counted with a per-vertex
+    stamp, so every edge's multiplicity comes out in linear time. Scratch arrays hold
+    ``like``'s integer type."""
+    m = faces.shape[0]
+    start = np.zeros(n + 1, dtype=like.dtype)
+    for f in range(m):
+        for k in range(3):
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            start[min(a, b) + 1] += 1
     for v in range(n):
         start[v + 1] += start[v]
     fill = start[:-1].copy()
@@ -431,4 +464,4 @@ def _edge_statistics(faces, n, like):
                     boundary += 1
                 elif count[b] > 2:
                     non_manifold += 1
-    return components, boundary, non_manifold
+    return boundary, non_manifold

@@ -269,6 +269,23 @@ def test_degenerate_and_empty_meshes_raise_like_the_oracle():
             prepare_surface_ref(mesh)
 
 
+def test_int64_scratch_arrays_give_the_same_surfaces(monkeypatch):
+    # meshes of 2^31 items and more keep scratch indices in int64; too big to build here
+    monkeypatch.setattr(repair, "_index_type", lambda count: np.empty(0, dtype=np.int64))
+    for seed in range(40):
+        assert_same(random_soup(seed))
+    for mesh in primitives():
+        assert_same(mesh, 1e-3)
+
+
+def test_face_indices_outside_the_vertices_are_refused():
+    v = np.eye(3)
+    for bad in ([[0, 1, 3]], [[0, -1, 2]]):
+        mesh = trimesh.Trimesh(v, np.array(bad), process=False)
+        with pytest.raises(ValueError, match="face indices"):
+            prepare_surface(mesh)
+
+
 def test_soups_raise_exactly_when_the_oracle_does():
     raised = 0
     for seed in range(120):

@@ -91,6 +91,9 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
     ------
     MeshError
         ``degenerate_mesh`` when no face survives.
+    ValueError
+        Vertices not of shape (n, 3), or a face index outside the vertex array (the
+        kernels do not bounds-check).
 
     Notes
     -----
@@ -106,12 +109,18 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
     diagonal = float(np.linalg.norm(_extent(vertices))) if n_in else 0.0
 
     vertices = np.ascontiguousarray(vertices)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices of shape {vertices.shape}, not (n, 3)")
     # The zero-area test needs no weld: it runs beside it.
     small = np.empty(len(faces), dtype=np.bool_)
-    welded: list[tuple[np.ndarray, np.ndarray]] = []
-    _concurrently(lambda: welded.append(weld_groups(vertices, tolerance * diagonal)),
-                  lambda: _small_faces(vertices, faces, ZERO_AREA_FRACTION * diagonal**2, small))
-    group, first_of_group = welded[0]
+    out: dict[str, Any] = {}
+    _concurrently(lambda: out.update(weld=weld_groups(vertices, tolerance * diagonal)),
+                  lambda: out.update(valid=_small_faces(
+                      vertices, faces, ZERO_AREA_FRACTION * diagonal**2, small)))
+    if not out["valid"]:
+        # the kernels index without bounds checks
+        raise ValueError(f"face indices outside [0, {n_in})")
+    group, first_of_group = out["weld"]
     n_groups = len(first_of_group)
     face_index, surface_faces, to_surface, surface_vertices, degenerate, duplicate = _clean_faces(
         vertices, faces, group, first_of_group, small, _index_type(max(n_in, 3 * len(faces))))
@@ -154,9 +163,13 @@ def _concurrently(*tasks) -> None:
 def _small_faces(vertices, faces, min_area, out):
     """``out[f]``: face f's area (the float64 expression of
     :func:`workers.geometry.measures.face_areas`, evaluated the same way) is at most
-    ``min_area``."""
+    ``min_area``. Returns False, at the first face with a corner outside the vertex
+    array, instead."""
+    n = vertices.shape[0]
     for f in range(faces.shape[0]):
         p, q, r = faces[f, 0], faces[f, 1], faces[f, 2]
+        if min(p, min(q, r)) < 0 or max(p, max(q, r)) >= n:
+            return False
         e1x, e1y, e1z = (vertices[q, 0] - vertices[p, 0], vertices[q, 1] - vertices[p, 1],
                          vertices[q, 2] - vertices[p, 2])
         e2x, e2y, e2z = (vertices[r, 0] - vertices[p, 0], vertices[r, 1] - vertices[p, 1],
@@ -165,6 +178,7 @@ def _small_faces(vertices, faces, min_area, out):
         cy = e1z * e2x - e1x * e2z
         cz = e1x * e2y - e1y * e2x
         out[f] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz) <= min_area
+    return True
 
 
 @nb.njit(cache=True, nogil=True)

@@ -103,14 +103,12 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
     see the surface as a set of triangles and a doubled face would double-count
     its area and break edge manifoldness.
     """
-    vertices = np.asarray(input_mesh.vertices, dtype=np.float64)
+    vertices = np.ascontiguousarray(input_mesh.vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices of shape {vertices.shape}, not (n, 3)")
     faces = np.ascontiguousarray(input_mesh.faces, dtype=np.int64).reshape(-1, 3)
     n_in = len(vertices)
     diagonal = float(np.linalg.norm(_extent(vertices))) if n_in else 0.0
-
-    vertices = np.ascontiguousarray(vertices)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"vertices of shape {vertices.shape}, not (n, 3)")
     # The zero-area test needs no weld: it runs beside it.
     small = np.empty(len(faces), dtype=np.bool_)
     out: dict[str, Any] = {}

@@ -33,10 +33,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -48,6 +46,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import job  # noqa: E402
+from base_tree import module_at  # noqa: E402
 
 from benchmarks.machine import machine_load  # noqa: E402
 from workers.metrics import distance as new  # noqa: E402
@@ -57,15 +56,7 @@ RESULTS = ROOT / "benchmarks" / "results" / "distance.md"
 
 def old_module(base: str):
     """``workers/metrics/distance.py`` of ``base`` as a module of its own."""
-    src = subprocess.run(["git", "show", f"{base}:workers/metrics/distance.py"], cwd=ROOT,
-                         check=True, capture_output=True, text=True).stdout
-    folder = Path(tempfile.mkdtemp(prefix="salience-distance-"))
-    path = folder / "old_distance.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("old_distance", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return module_at(base, "workers/metrics/distance.py", "old_distance")
 
 
 def lod_of(mesh: trimesh.Trimesh, reduction: float) -> trimesh.Trimesh:

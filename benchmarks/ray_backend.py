@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -36,22 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from base_tree import best_of as timed  # noqa: E402
 from machine import machine_load  # noqa: E402
 
 RESULT = ROOT / "benchmarks" / "results" / "ray_backend.md"
 W, H = 600, 450
 CHUNK = 65536
-
-
-def timed(fn, repeats: int):
-    best, cpu, out = np.inf, np.inf, None
-    for _ in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        out = fn()
-        wall = time.perf_counter() - t0
-        if wall < best:
-            best, cpu = wall, time.process_time() - c0
-    return best, cpu, out
 
 
 def on_two_threads(scene, origins, direction):

@@ -77,15 +77,9 @@ def load(size: str) -> tuple[str, trimesh.Trimesh]:
 def timed(fn, repeats=1):
     """Best wall time over ``repeats``, with the process CPU time (all threads) of
     that run: under a shared machine's load the CPU time is the steadier figure."""
-    best, cpu = np.inf, np.inf
-    out = None
-    for _ in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        out = fn()
-        wall = time.perf_counter() - t0
-        if wall < best:
-            best, cpu = wall, time.process_time() - c0
-    CPU[0] = cpu
+    from base_tree import best_of
+
+    best, CPU[0], out = best_of(fn, repeats)
     return best, out
 
 

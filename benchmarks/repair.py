@@ -22,11 +22,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -38,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import job  # noqa: E402
+from base_tree import module_at  # noqa: E402
 
 from benchmarks.machine import machine_load  # noqa: E402
 from workers.config import job_threads  # noqa: E402
@@ -48,16 +47,7 @@ RESULTS = ROOT / "benchmarks" / "results" / "repair.md"
 
 def old_module(base: str):
     """``workers/mesh/repair.py`` of ``base`` as a module of its own."""
-    src = subprocess.run(["git", "show", f"{base}:workers/mesh/repair.py"], cwd=ROOT,
-                         check=True, capture_output=True, text=True).stdout
-    folder = Path(tempfile.mkdtemp(prefix="salience-repair-"))
-    path = folder / "old_repair.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("old_repair", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["old_repair"] = mod  # the dataclass looks its module up there
-    spec.loader.exec_module(mod)
-    return mod
+    return module_at(base, "workers/mesh/repair.py", "old_repair")
 
 
 def identical(a, b) -> bool:

@@ -8,7 +8,8 @@ process, and reads ``report.json``'s stage timings, the process's peak RSS
 (``wait4``), the wall time and the time to the first progress-bar output. Beside it,
 in this process: fast-simplification alone on the same welded surface and target (the
 simplify stage's peer). Optionally the same job through a running service (``salience
-serve --workers 1``, POST → succeeded by long poll).
+serve --workers 1``, POST → succeeded by long poll; with ``--repeats N``, N jobs on one
+running service after a warm-up job, and their median wall time).
 
 Both trees run in this checkout's virtual environment; a package that only this
 tree's ``pyproject.toml`` lists is hidden from the "before" tree (stub modules that
@@ -252,7 +253,8 @@ def run_service(tree: Path, mesh: Path, repeats: int = 1) -> dict:
                 wall, j = job({"lods": [0.1], "cache": False}, data, mesh.name)
                 walls.append(wall)
                 inside.append(sum(j["timings"].values()))
-            return {"wall_s": float(np.median(walls)), "stages_s": float(np.median(inside))}
+            return {"wall_s": float(np.median(walls)), "stages_s": float(np.median(inside)),
+                    "runs": repeats}
         finally:
             import signal
 
@@ -458,6 +460,9 @@ def table(runs: dict) -> str:
             if len(vals) == 2:
                 ratio = f" | {_fmt(vals[1] / vals[0]) if vals[0] and vals[1] is not None else '–'}"
             name = f"**{st}**" if st == "total" else st
+            if st == "service wall":
+                n = {svc.get(lb, {}).get(size, {}).get("runs", 1) for lb in labels}
+                name += f" (median of {max(n)})" if max(n) > 1 else ""
             lines.append(f"| {name} | {cells}{ratio} |")
         peer = peers.get(size)
         if peer:
@@ -606,7 +611,7 @@ def main() -> None:
             for label, tree in trees.items():
                 print(f"service {label} {size} ...", flush=True)
                 runs.setdefault("service", {}).setdefault(label, {})[size] = run_service(
-                    tree, mesh_path(size))
+                    tree, mesh_path(size), args.repeats)
                 save_runs(runs)
         if args.checks:
             run_checks(runs, trees, errors=args.checks == "all")

@@ -119,7 +119,9 @@ def prepare_tree(label: str, base: str, after: str | None = None) -> Path:
 def tree_commit(tree: Path) -> str:
     return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tree, check=True,
                           capture_output=True, text=True).stdout.strip() + (
-        "+dirty" if subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        # (this benchmark's own results file does not make the tree dirty)
+        "+dirty" if subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
+                                    "--", ".", ":!benchmarks/results"],
                                    cwd=tree, capture_output=True, text=True).stdout.strip()
         else "")
 

@@ -33,7 +33,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -226,9 +225,8 @@ def render(speed, leaves, reports, base: str, load: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    default_base = subprocess.run(["git", "merge-base", "HEAD", "main"], cwd=ROOT, check=True,
-                                  capture_output=True, text=True).stdout.strip()[:7]
-    ap.add_argument("--base", default=default_base)
+    # 0a0acc3: the last release with the proxy k-d tree
+    ap.add_argument("--base", default="0a0acc3")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--queries", type=int, default=50_000)
     ap.add_argument("--leaf", default="4,16", help="other leaf sizes to time ('' for none)")

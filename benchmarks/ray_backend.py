@@ -2,7 +2,8 @@
 
 Both call the same Embree 4 library (the one the embreex wheel ships) with the same
 scene flag and the same single-ray query; they differ in how the mesh reaches
-Embree and in whether the ray loop holds the GIL. Measured in one process, on
+Embree (copied element by element, or read in place) and in the ray loop around
+``rtcIntersect1``. Measured in one process, on
 the default job's meshes (benchmarks/job.py: igea, its fast-simplification
 decimation to 100K faces and its trimesh subdivision to 1.07M), in the renderer's
 normalised float32 coordinates:

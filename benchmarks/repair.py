@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -133,9 +132,8 @@ def render(table: list[dict], base: str, load: str, repeats: int, threads: int) 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    default_base = subprocess.run(["git", "merge-base", "HEAD", "main"], cwd=ROOT, check=True,
-                                  capture_output=True, text=True).stdout.strip()[:7]
-    ap.add_argument("--base", default=default_base)
+    # 0a0acc3: the last release with the sort-based repair
+    ap.add_argument("--base", default="0a0acc3")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sizes", default="100k,270k,1m,4m")
     ap.add_argument("--write", action="store_true", help=f"write {RESULTS.relative_to(ROOT)}")

@@ -2,12 +2,10 @@
 first-hit ray queries from a numba kernel.
 
 The Embree library is the one the ``embreex`` wheel ships (``embreex.libs``).
-``embreex``'s own wrapper is not used for the two things a job does with it:
-
-- it copies the mesh into Embree's buffers one element at a time through
-  untyped NumPy indexing, with the GIL held: at a million faces that copy costs
-  more than building the BVH (benchmarks/results/ray_backend.md);
-- its ray loop holds the GIL, so views cast on several threads do not overlap.
+``embreex``'s own wrapper is not used because it copies the mesh into Embree's
+buffers one element at a time through untyped NumPy indexing, with the GIL held:
+at a million faces that copy costs more than building the BVH
+(benchmarks/results/ray_backend.md).
 
 Here the scene reads the vertex and index arrays in place
 (``rtcSetSharedGeometryBuffer``), and :func:`_intersect` calls ``rtcIntersect1``

@@ -32,9 +32,8 @@ def _segment_sq(px, py, pz, a, b):
     return dx * dx + dy * dy + dz * dz
 
 
-# Inlined into the candidate loop: as a called function each evaluation built
-# three array views (~200 ns); inlined it is ~3x faster (igea 269K faces vs its
-# 10 % LOD: error_report 11.7 s -> 4.4 s together with k = 16 below).
+# Inlined into the search loops: as a called function each evaluation would build
+# three array views.
 @nb.njit(cache=True, inline="always")
 def _point_triangle_sq(px, py, pz, a, b, c):
     """Squared distance from p to triangle (a, b, c) (Ericson, RTCD, Sec. 5.1.5).

@@ -126,6 +126,12 @@ def test_measures():
     assert mean_edge_length(v, [[0, 1, 2]]) == pytest.approx((2 + np.sqrt(2)) / 3)
     assert mean_edge_length(v, [[0, 1, 2], [1, 3, 2]]) == pytest.approx((4 + np.sqrt(2)) / 5)
     assert bounding_box_diagonal(np.zeros((0, 3))) == 0.0
+    # The one-pass extent is numpy's max − min, bit for bit (any order, one row, -0.0).
+    rng = np.random.default_rng(3)
+    for pts in (rng.normal(0, 5, (1001, 3)), rng.normal(0, 5, (1, 3)),
+                np.array([[0.0, -0.0, 1.0], [-0.0, 0.0, -1.0]])):
+        assert bounding_box_diagonal(pts) == float(
+            np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
     # Face areas: the unit right triangle, a 3-4-5 triangle off the axes, trimesh's.
     tilted = np.array([[1, 1, 1], [1, 4, 1], [1, 1, 5]], float)
     np.testing.assert_allclose(face_areas(v, [[0, 1, 2], [1, 3, 2]]), [0.5, 0.5])

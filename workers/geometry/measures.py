@@ -35,10 +35,27 @@ def bounding_box_diagonal(vertices: ArrayLike) -> float:
     derived from it) changes slightly when a mesh is rotated; it is invariant to
     translation and scales linearly with uniform scaling.
     """
-    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     if len(v) == 0:
         return 0.0
-    return float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    return float(np.linalg.norm(_extent(v)))
+
+
+@nb.njit(cache=True, nogil=True)
+def _extent(vertices):
+    """``max − min`` of each column in one pass over the rows (numpy's column-wise
+    reductions stride across the rows once per column and per reduction); the same
+    values, as min and max are exact."""
+    lo = vertices[0].copy()
+    hi = vertices[0].copy()
+    for i in range(vertices.shape[0]):
+        for j in range(vertices.shape[1]):
+            x = vertices[i, j]
+            if x < lo[j]:
+                lo[j] = x
+            elif x > hi[j]:
+                hi[j] = x
+    return hi - lo
 
 
 def face_areas(vertices: ArrayLike, faces: ArrayLike) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from workers.geometry.measures import bounding_box_diagonal
 from workers.mesh.errors import MeshError
 from workers.parallel import over_ranges
 
@@ -108,7 +109,7 @@ def prepare_surface(input_mesh: trimesh.Trimesh, tolerance: float = 0.0) -> Surf
         raise ValueError(f"vertices of shape {vertices.shape}, not (n, 3)")
     faces = np.ascontiguousarray(input_mesh.faces, dtype=np.int64).reshape(-1, 3)
     n_in = len(vertices)
-    diagonal = float(np.linalg.norm(_extent(vertices))) if n_in else 0.0
+    diagonal = bounding_box_diagonal(vertices)
     # The zero-area test needs no weld: it runs beside it.
     small = np.empty(len(faces), dtype=np.bool_)
     out: dict[str, Any] = {}
@@ -177,22 +178,6 @@ def _small_faces(vertices, faces, min_area, out):
         cz = e1x * e2y - e1y * e2x
         out[f] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz) <= min_area
     return True
-
-
-@nb.njit(cache=True, nogil=True)
-def _extent(vertices):
-    """``np.ptp(vertices, axis=0)`` in one pass over the rows (numpy's column-wise
-    reduction strides across the rows once per column)."""
-    lo = vertices[0].copy()
-    hi = vertices[0].copy()
-    for i in range(vertices.shape[0]):
-        for j in range(vertices.shape[1]):
-            x = vertices[i, j]
-            if x < lo[j]:
-                lo[j] = x
-            elif x > hi[j]:
-                hi[j] = x
-    return hi - lo
 
 
 #: Mask applied to every row hash before it picks a hash-table slot. All bits by

@@ -32,7 +32,8 @@ def module_at(base: str, path: str, name: str):
 
 def best_of(fn, repeats: int):
     """(wall s, CPU s of that run over all threads, result) of the fastest of
-    ``repeats`` calls: on a shared machine the CPU time is the steadier figure."""
+    ``repeats`` calls (CPU time does not count the time the process waited for a
+    core, so it varies less than wall time)."""
     best, cpu, out = np.inf, np.inf, None
     for _ in range(repeats):
         c0, t0 = time.process_time(), time.perf_counter()

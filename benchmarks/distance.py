@@ -7,8 +7,8 @@ Inputs: igea at 1.07M faces (trimesh's 4-to-1 subdivision) and 269K faces (the
 original), as ``benchmarks/job.py`` makes them, each with a 10 % fast-simplification
 LOD. The error report's two directions: the original queried with points sampled on
 the LOD, and the LOD with points sampled on the original (``--queries`` area-uniform
-points each). Build and query are timed in CPU time (all threads) and wall time, the
-best of ``--repeats``; the distances of both are compared point by point.
+points each). Build and query are timed in wall time and CPU time (all threads), of
+the fastest of ``--repeats``; the distances of both are compared point by point.
 
 Why a BVH and not a uniform grid over the triangles: the queries include points far
 from the surface (scan integration, animated frames), which a grid answers by
@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import job  # noqa: E402
-from base_tree import module_at  # noqa: E402
+from base_tree import best_of, module_at  # noqa: E402
 
 from benchmarks.machine import machine_load  # noqa: E402
 from workers.metrics import distance as new  # noqa: E402
@@ -67,12 +67,8 @@ def lod_of(mesh: trimesh.Trimesh, reduction: float) -> trimesh.Trimesh:
 
 
 def timed(fn, repeats: int):
-    """(result, best CPU seconds, best wall seconds)."""
-    cpu, wall, out = np.inf, np.inf, None
-    for _ in range(repeats):
-        c, w = time.process_time(), time.perf_counter()
-        out = fn()
-        cpu, wall = min(cpu, time.process_time() - c), min(wall, time.perf_counter() - w)
+    """(result, CPU seconds, wall seconds) of the fastest of ``repeats`` calls."""
+    wall, cpu, out = best_of(fn, repeats)
     return out, cpu, wall
 
 
@@ -175,8 +171,8 @@ def render(speed, leaves, reports, base: str, load: str) -> str:
         f"New: `SurfaceDistance` of this tree (linear BVH, leaves of ≤ {new.LEAF} faces, "
         "branch and bound). Old (peer): `SurfaceDistance` of "
         f"`{base}` (cKDTree over triangle proxies, k = 16, certify and retry), loaded from "
-        "git in the same process. CPU = process time over all threads; best of the "
-        f"repeats. Machine: {load} (other work shares the machine: the "
+        "git in the same process. CPU = process time over all threads, of the fastest "
+        f"of the repeats. Machine: {load} (other work shares the machine: the "
         "CPU columns are the ones to compare).",
         "",
         "## Build and query",

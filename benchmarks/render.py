@@ -76,7 +76,7 @@ def load(size: str) -> tuple[str, trimesh.Trimesh]:
 
 def timed(fn, repeats=1):
     """Best wall time over ``repeats``, with the process CPU time (all threads) of
-    that run: under a shared machine's load the CPU time is the steadier figure."""
+    that run (it does not count the time the process waited for a core)."""
     from base_tree import best_of
 
     best, CPU[0], out = best_of(fn, repeats)

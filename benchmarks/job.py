@@ -250,13 +250,16 @@ def run_service(tree: Path, mesh: Path, repeats: int = 1) -> dict:
 
             small = trimesh.creation.icosphere(subdivisions=4)
             job({"lods": [0.1], "cache": False}, small.export(file_type="ply"), "warm.ply")
-            walls, inside = [], []
+            walls, inside, stages = [], [], []
             for _ in range(repeats):
                 wall, j = job({"lods": [0.1], "cache": False}, data, mesh.name)
                 walls.append(wall)
                 inside.append(sum(j["timings"].values()))
+                stages.append(j["timings"])
+            timings = {k: float(np.median([t.get(k, 0.0) for t in stages]))
+                       for k in stages[0]}
             return {"wall_s": float(np.median(walls)), "stages_s": float(np.median(inside)),
-                    "runs": repeats}
+                    "timings": timings, "runs": repeats}
         finally:
             import signal
 
@@ -405,13 +408,15 @@ def table(runs: dict) -> str:
                  "several runs per tree (the section says how many; trees alternate run by "
                  "run), each cell is the fastest of them (per stage; the total is their "
                  "sum) and peak RSS the largest. The process's first numba kernel call "
-                 "sets numba up (typing and code generation, once per process, a few "
-                 "tenths of a second): it lands in the first stage that calls a kernel, "
-                 "`repair` (its topology and face areas; in trees up to e0baca7, "
-                 "`learned`); the simplify stage likewise loads the engine's "
-                 "kernels from numba's cache on its first call (see 'the stage's lod_chain "
-                 "alone: first call / warm'). A service worker pays both in its warm-up, "
-                 "before any job.\n")
+                 "sets numba up (its typing and target registries, once per process): "
+                 "trees after 15afdb8 time it as its own `startup` stage, which only the "
+                 "first job of a process reports; in earlier trees it lands in the first "
+                 "stage that calls a kernel, `repair` (in trees up to e0baca7, `learned`). "
+                 "The simplify stage loads the engine's kernels from numba's cache on its "
+                 "first call (see 'the stage's lod_chain alone: first call / warm'). A "
+                 "service worker pays both in its warm-up, before any job: the service "
+                 "targets below are on the service's own report.json timings (median per "
+                 "stage).\n")
     lines.append("Stage accounting: `lod_render_error` includes building the Renderer of "
                  "the surface (Embree's BVH, shared with the thumbnails); in trees up to "
                  "e0baca7 it was built between the stages, in no stage's time "
@@ -433,8 +438,8 @@ def table(runs: dict) -> str:
         head = "| stage | " + " | ".join(f"{lb} ({rows[lb]['commit']})" for lb in labels)
         lines.append(head + (" | after/before |" if len(labels) == 2 else " |"))
         lines.append("|---" * (len(labels) + 1 + (len(labels) == 2)) + "|")
-        stages = ["load", "repair", METHOD, "export", "simplify", "lod_render_error",
-                  "lod_export", "thumbnail"]  # the pipeline's order
+        stages = ["startup", "load", "repair", METHOD, "export", "simplify",
+                  "lod_render_error", "lod_export", "thumbnail"]  # the pipeline's order
         for r in rows.values():
             for k in r["timings"]:
                 if k not in stages:
@@ -475,7 +480,9 @@ def table(runs: dict) -> str:
                 lines.append(f"| the stage's lod_chain alone: first call / warm | "
                              f"{peer['engine_first']:.2f} / {peer['engine_warm']:.2f} |")
         lines.append("")
-        lines += targets(rows.get("after") or rows["before"], peer, size)
+        after = rows.get("after") or rows["before"]
+        lines += targets(after, peer, size,
+                         svc.get(after["label"], {}).get(size, {}).get("timings"))
     checks = runs.get("checks", {})
     if checks.get("error"):
         lines.append("\n## Error report before vs after (fast-simplification LOD of the welded "
@@ -525,8 +532,9 @@ def table(runs: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def targets(r: dict, peer: dict | None, size: str) -> list[str]:
-    """The issue's targets for one run (the after run when there is one)."""
+def targets(r: dict, peer: dict | None, size: str, service: dict | None = None) -> list[str]:
+    """The issue's targets for one run (the after run when there is one); with the
+    service's stage timings of that tree, the stage ratios of the service's job too."""
     t = r["timings"]
     algo = t.get(METHOD, 0.0) + t.get("simplify", 0.0)
     out = [f"Targets ({r['label']}): algorithmic stages ({METHOD} + simplify) = {algo:.2f} s\n",
@@ -539,6 +547,20 @@ def targets(r: dict, peer: dict | None, size: str) -> list[str]:
                    f"{'yes' if v <= 0.25 * algo else 'NO'} |")
     out.append(f"| auxiliary sum / algorithmic | {aux_sum / algo:.1%} | ≤ 50 % | "
                f"{'yes' if aux_sum <= 0.5 * algo else 'NO'} |")
+    if "startup" in t:
+        with_startup = aux_sum + t["startup"]
+        out.append(f"| (auxiliary sum + startup) / algorithmic, for reference | "
+                   f"{with_startup / algo:.1%} | – | – |")
+    if service:
+        s_algo = service.get(METHOD, 0.0) + service.get("simplify", 0.0)
+        s_aux = sum(service.get(st, 0.0) for st in AUX)
+        out.append(f"| service job: auxiliary sum / algorithmic | {s_aux / s_algo:.1%} | "
+                   f"≤ 50 % | {'yes' if s_aux <= 0.5 * s_algo else 'NO'} |")
+        if peer:
+            sv = service.get("simplify", 0.0)
+            out.append(f"| service job: simplify stage / fast-simplification | "
+                       f"{sv / peer['seconds']:.2f}× | ≤ 1.5× (at 1M) | "
+                       f"{'yes' if sv <= 1.5 * peer['seconds'] else 'NO'} |")
     if peer:
         total = sum(t.values())
         budget = 2 * (peer["seconds"] + t.get(METHOD, 0.0))
@@ -559,7 +581,7 @@ def targets(r: dict, peer: dict | None, size: str) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--base", default="0a0acc3", help="commit of the 'before' tree")
+    ap.add_argument("--base", default="15afdb8", help="commit of the 'before' tree")
     ap.add_argument("--trees", default="before,after")
     ap.add_argument("--after", help="commit of the 'after' tree (default: this tree)")
     ap.add_argument("--sizes", default=",".join(SIZES))

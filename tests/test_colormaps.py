@@ -98,3 +98,31 @@ def test_oklab_reference_points_and_round_trip():
 def test_unknown_map_is_a_clear_error():
     with pytest.raises(ValueError, match="known maps: heat"):
         cm.apply("jet", [0.5])
+
+
+@pytest.mark.parametrize("name", cm.names())
+def test_shipped_tables_are_the_derivation(name):
+    # The package ships the OKLab tables (colormap_tables.npz) so that a job does not
+    # derive them; they must be what the control points give. After changing a map,
+    # `python -m workers.colormaps` rewrites the file.
+    assert cm.TABLES_FILE.is_file()
+    shipped = cm._shipped()[name]
+    np.testing.assert_allclose(shipped, cm.derive_oklab(name), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(cm.lut_oklab(name), shipped)
+
+
+def test_a_map_missing_from_the_file_is_derived(tmp_path, monkeypatch):
+    path = tmp_path / "tables.npz"
+    cm.write_tables(path)
+    partial = dict(np.load(path))
+    del partial["ember"]
+    np.savez(path, **partial)
+    monkeypatch.setattr(cm, "TABLES_FILE", path)
+    cm._shipped.cache_clear()
+    cm._tables.cache_clear()
+    try:
+        assert set(cm._shipped()) == {"heat", "gray"}
+        np.testing.assert_array_equal(cm.lut_oklab("ember"), cm.derive_oklab("ember"))
+    finally:
+        cm._shipped.cache_clear()
+        cm._tables.cache_clear()

@@ -6,6 +6,7 @@ import trimesh
 from scipy.spatial.distance import cdist
 
 from workers.geometry import (
+    bounding_box,
     bounding_box_diagonal,
     face_areas,
     gaussian_weighted_averages,
@@ -132,6 +133,10 @@ def test_measures():
                 np.array([[0.0, -0.0, 1.0], [-0.0, 0.0, -1.0]])):
         assert bounding_box_diagonal(pts) == float(
             np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+        lo, hi = bounding_box(pts)
+        assert np.array_equal(lo, pts.min(axis=0)) and np.array_equal(hi, pts.max(axis=0))
+    with pytest.raises(ValueError):
+        bounding_box(np.zeros((0, 3)))
     # Face areas: the unit right triangle, a 3-4-5 triangle off the axes, trimesh's.
     tilted = np.array([[1, 1, 1], [1, 4, 1], [1, 1, 5]], float)
     np.testing.assert_allclose(face_areas(v, [[0, 1, 2], [1, 3, 2]]), [0.5, 0.5])

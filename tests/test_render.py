@@ -546,7 +546,11 @@ def test_pruned_view_choice_is_the_full_rules(monkeypatch):
     views = sphere_views(128)
     full = best_viewpoint(r, sal, views)
     full_set = best_view_set(r, sal)
-    # a 10K-vertex mesh is "large", the estimate counts a fifth of its vertices
+    # The single view prunes at every size; a 10K-vertex mesh is below the sets' size.
+    default = best_viewpoint(r, sal, views, prune=True)
+    assert default.best == full.best and not np.isfinite(default.scores).all()
+    assert np.isfinite(best_view_set(r, sal, prune=True).view_scores).all()
+    # the sets' estimate on a "large" mesh, the estimate counting a fifth of its vertices
     monkeypatch.setattr(select, "PRUNE_VERTICES", 1000)
     monkeypatch.setattr(select, "PRUNE_SAMPLE", 2000)
     pruned = best_viewpoint(r, sal, views, prune=True)

@@ -33,6 +33,8 @@ def _check_succeeded_job(server, job: dict, mesh: trimesh.Trimesh, tmp_path) -> 
     assert {"saliency.glb", "saliency.npz", "report.json"} <= names
     assert job["progress"]["fraction"] == 1.0
     assert {"load", "repair", "lee2005", "export"} <= set(job["timings"])
+    # A worker sets numba up in its warm-up, before any job: no job pays for it.
+    assert "startup" not in job["timings"]
     assert job["stats"]["input_vertices"] == len(mesh.vertices)
     glb = server.http.get(f"/v1/jobs/{job['id']}/artifacts/saliency.glb")
     assert glb.status_code == 200

@@ -764,6 +764,44 @@ def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
     assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
 
 
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_free_collapses_go_first_then_the_sweeps(threads, monkeypatch):
+    # A midpoint subdivision splits every triangle into four coplanar ones: a third
+    # of the edges collapse for free (key 0). The heaps take those first, then the
+    # sweeps run on the keys left; against the exact greedy order the error keeps
+    # the bounds the sweeps keep elsewhere, and the surface stays closed and manifold.
+    from workers.metrics import error_report
+
+    monkeypatch.setenv("SALIENCE_THREADS", threads)
+    s = get("saliency_weighted")
+    ratios = []
+    for direction in ((0, 0, 1), (1, 0, 0), (0.3, 0.5, 0.8)):
+        mesh = bumpy_sphere(subdivisions=4, direction=direction).subdivide()  # 20480 faces
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
+        sal = np.exp(-((np.arccos(np.clip(unit @ d, -1, 1)) / 0.3) ** 2))
+        target = len(mesh.faces) // 12
+        errors = []
+        for greedy_share in (1.0, 0.1):
+            with scheduling(parallel_min_faces=1, sweep_min_faces=1,
+                            greedy_share=greedy_share) as trace:
+                lod = s.simplify(mesh, sal, target, s.params(), null_progress)
+            if greedy_share == 1.0:
+                assert trace.freed == [] and trace.swept == []
+            else:
+                assert sum(trace.freed) >= 0.2 * (len(mesh.faces) - target)
+                assert len(trace.swept) >= 1 and sum(trace.swept) > 0
+            assert abs(len(lod.faces) - target) <= 0.01 * target
+            out = trimesh.Trimesh(lod.vertices, lod.faces, process=False)
+            assert out.is_watertight and out.is_winding_consistent and out.euler_number == 2
+            rep = error_report(mesh, sal, out)
+            errors.append((rep["hausdorff"]["mean"], rep["salient_region"]["mean"]))
+        ratios.append(np.array(errors[1]) / np.array(errors[0]))
+    ratios = np.array(ratios)
+    assert np.all(ratios < 1.2)
+    assert np.all(np.exp(np.log(ratios).mean(axis=0)) < 1.05)
+
+
 def test_sweeps_take_most_of_a_large_level_and_leave_the_last_tenth_to_the_heap(
     bump20k, monkeypatch
 ):

@@ -8,6 +8,9 @@ resampled so that consecutive entries of the 256-entry table are equally far
 apart (equal ΔE_OK steps). Lightness therefore rises monotonically and every
 step of the map is an equally visible change.
 
+The derived OKLab tables ship with the package (:data:`TABLES_FILE`), so a
+job's process reads them instead of deriving them; a test keeps the two equal.
+
 Lightness here is Ottosson's toe-corrected OKLab lightness ``Lr`` (his
 "okhsv/okhsl" post), both for the control points and for measuring ΔE. Plain
 OKLab ``L`` has no linear toe and stretches the near-black range: equal ``L``
@@ -36,6 +39,7 @@ IEC 61966-2-1:1999, sRGB transfer function.
 from __future__ import annotations
 
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 
@@ -208,10 +212,41 @@ def _indices(values01: np.ndarray) -> np.ndarray:
     return np.round(np.clip(v, 0.0, 1.0) * (LUT_SIZE - 1)).astype(np.intp)
 
 
+#: The maps' OKLab tables as :func:`derive_oklab` makes them, shipped with the package
+#: (``python -m workers.colormaps`` rewrites the file): deriving them imports
+#: scipy.interpolate and bisects 8,193 chromas 40 times, about 0.1 s that every
+#: job's process paid on its first coloured export. A test checks the file against
+#: the derivation.
+TABLES_FILE = Path(__file__).with_name("colormap_tables.npz")
+
+
+@cache
+def _shipped() -> dict[str, np.ndarray]:
+    try:
+        with np.load(TABLES_FILE) as stored:
+            return {name: stored[name] for name in stored.files}
+    except OSError:  # not shipped (a source tree before the file was written)
+        return {}
+
+
 @cache
 def _tables(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Build (OKLab, sRGB, linear) tables once per map."""
-    control = np.array(_CONTROL[name], dtype=np.float64)
+    """(OKLab, sRGB, linear) tables of a map, once per process: the shipped OKLab
+    table (or :func:`derive_oklab` where the file lacks the map), converted."""
+    lab = _shipped().get(name)
+    lab = derive_oklab(name) if lab is None or lab.shape != (LUT_SIZE, 3) else lab.copy()
+    # Chords between in-gamut dense samples can poke out by ~1e-6; clip.
+    linear = np.clip(oklab_to_linear(lab), 0.0, 1.0)
+    srgb = linear_to_srgb(linear)
+    for table in (lab, srgb, linear):
+        table.setflags(write=False)
+    return lab, srgb, linear
+
+
+def derive_oklab(name: str) -> np.ndarray:
+    """The map's ``(LUT_SIZE, 3)`` OKLab table from its control points (module
+    docstring): dense path, gamut clip, equal-ΔE resampling."""
+    control = np.array(_CONTROL[_check(name)], dtype=np.float64)
     lightness_r = np.linspace(control[0, 0], control[-1, 0], 8193)
     if len(control) > 2:
         # Imported here: scipy.interpolate costs ~1 s of every process's start-up.
@@ -231,12 +266,12 @@ def _tables(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     targets = np.linspace(0.0, arc[-1], LUT_SIZE)
     lab = np.stack([np.interp(targets, arc, dense[:, k]) for k in range(3)], axis=1)
     lab[:, 0] = toe_inv(lab[:, 0])
-    # Chords between in-gamut dense samples can poke out by ~1e-6; clip.
-    linear = np.clip(oklab_to_linear(lab), 0.0, 1.0)
-    srgb = linear_to_srgb(linear)
-    for table in (lab, srgb, linear):
-        table.setflags(write=False)
-    return lab, srgb, linear
+    return lab
+
+
+def write_tables(path: Path = TABLES_FILE) -> None:
+    """Write every map's derived OKLab table to ``path`` (:data:`TABLES_FILE`)."""
+    np.savez(path, **{name: derive_oklab(name) for name in names()})
 
 
 def _gamut_chroma(lightness: np.ndarray, chroma: np.ndarray, hue: np.ndarray) -> np.ndarray:
@@ -262,3 +297,8 @@ def _gamut_chroma(lightness: np.ndarray, chroma: np.ndarray, hue: np.ndarray) ->
         lo = np.where(good, mid, lo)
         hi = np.where(good | ok, hi, mid)
     return chroma * lo
+
+
+if __name__ == "__main__":
+    write_tables()
+    print(f"wrote {TABLES_FILE}")

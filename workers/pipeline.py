@@ -32,6 +32,7 @@ from workers.progress import Progress, StageTimer, null_progress, scaled
 from workers.saliency import ContractError, Method, SaliencyResult, map_summary
 from workers.saliency import get as get_method
 from workers.spec import PIPELINE_VERSION, ResolvedSpec
+from workers.startup import start_numba
 
 ARTIFACTS = ("saliency.glb", "saliency.npz", "report.json")
 ANIMATION_ARTIFACTS = ("saliency.glb", "animation.glb", "saliency.npz", "report.json")
@@ -89,6 +90,7 @@ def run_pipeline(
     chosen: dict[str, Method] = {name: get_method(name) for name in spec.methods}
     animation = input_format == "zip" or any(m.animated for m in chosen.values())
 
+    start_numba(timer, progress)
     progress(0.0, "load")
     with timer.stage("load"):
         if animation:

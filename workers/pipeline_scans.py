@@ -26,6 +26,7 @@ from workers.progress import Progress, StageTimer, null_progress, scaled
 from workers.saliency import ContractError, map_summary
 from workers.saliency import get as get_method
 from workers.spec import PIPELINE_VERSION, ResolvedSpec
+from workers.startup import start_numba
 
 ARTIFACTS = ("integrated.ply", "integrated.glb", "report.json")
 
@@ -67,6 +68,7 @@ def run_integration(input_path: str | Path, input_format: str, spec: ResolvedSpe
     name = spec.segment.saliency
     method = get_method(name)
     timer = StageTimer()
+    start_numba(timer, progress)
     progress(0.0, "load")
     scans, per_scan = [], []
     with MeshArchive(input_path, "scan") as archive:

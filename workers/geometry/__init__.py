@@ -27,7 +27,12 @@ from workers.geometry.curvature import (
     mixed_voronoi_areas,
     vertex_normals,
 )
-from workers.geometry.measures import bounding_box_diagonal, face_areas, mean_edge_length
+from workers.geometry.measures import (
+    bounding_box,
+    bounding_box_diagonal,
+    face_areas,
+    mean_edge_length,
+)
 from workers.geometry.neighbourhoods import (
     gaussian_weighted_averages,
     gaussian_weighted_averages_grid,
@@ -39,6 +44,7 @@ from workers.geometry.normalisation import itti_normalise, local_maxima, minmax_
 __all__ = [
     "boundary_edges",
     "boundary_vertices",
+    "bounding_box",
     "bounding_box_diagonal",
     "cotangent_laplacian",
     "cotangent_weights",

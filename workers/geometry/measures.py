@@ -38,12 +38,22 @@ def bounding_box_diagonal(vertices: ArrayLike) -> float:
     v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     if len(v) == 0:
         return 0.0
-    return float(np.linalg.norm(_extent(v)))
+    lo, hi = _bounds(v)
+    return float(np.linalg.norm(hi - lo))
+
+
+def bounding_box(vertices: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """``(min, max)`` corners of the axis-aligned bounding box of ``(n, 3)`` vertices
+    (n ≥ 1), the same values as numpy's column-wise min and max of finite input."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    if len(v) == 0:
+        raise ValueError("the bounding box of no vertices is undefined")
+    return _bounds(v)
 
 
 @nb.njit(cache=True, nogil=True)
-def _extent(vertices):
-    """``max − min`` of each column in one pass over the rows (numpy's column-wise
+def _bounds(vertices):
+    """Column-wise min and max in one pass over the rows (numpy's column-wise
     reductions stride across the rows once per column and per reduction); the same
     values, as min and max are exact."""
     lo = vertices[0].copy()
@@ -55,7 +65,7 @@ def _extent(vertices):
                 lo[j] = x
             elif x > hi[j]:
                 hi[j] = x
-    return hi - lo
+    return lo, hi
 
 
 def face_areas(vertices: ArrayLike, faces: ArrayLike) -> np.ndarray:

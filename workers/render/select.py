@@ -125,7 +125,13 @@ def view_saliency(
 
 
 #: Meshes with more vertices than this prune candidate views on an estimate first
-#: (:func:`best_viewpoint`, :func:`best_view_set` with ``prune``).
+#: in :func:`best_viewpoint` with ``prune``: every mesh, as the estimate's cheaper
+#: renders pay for themselves at every size and chose the full rule's view on every
+#: mesh measured (``benchmarks/results/view_pruning.md``).
+PRUNE_VIEW_VERTICES = 0
+#: The same for view sets (:func:`best_view_set` with ``prune``): only large meshes,
+#: as most of the sets' views fall within the band and smaller meshes gain nothing
+#: (same file).
 PRUNE_VERTICES = 150_000
 #: The estimate counts (and depth-tests) a random subset of about this many vertices,
 #: on renders of half the scoring size.
@@ -162,14 +168,14 @@ def best_viewpoint(
     over the sphere: the paper's "spherical region around a 3D mesh"). Ties are
     broken as :class:`ViewScores` says.
 
-    ``prune`` (on meshes of more than :data:`PRUNE_VERTICES` vertices): score every
+    ``prune`` (on meshes of more than :data:`PRUNE_VIEW_VERTICES` vertices): score every
     candidate first on an estimate (half-size renders, a random subset of
     :data:`PRUNE_SAMPLE` vertices), then in full only those within
     :data:`PRUNE_BAND` of the best estimate; the others get score −inf. The choice is
     the full rule's unless the estimate misses the best view by more than the band.
     """
     views = sphere_views() if viewpoints is None else np.asarray(viewpoints, dtype=np.float64)
-    if not prune or len(renderer.vertices) <= PRUNE_VERTICES:
+    if not prune or len(renderer.vertices) <= PRUNE_VIEW_VERTICES:
         return ViewScores(views, *view_saliency(renderer, saliency, views, size))
     keep = _estimate_keep(renderer, saliency, views, size)
     scores, image = np.full(len(views), -np.inf), np.full(len(views), -np.inf)
@@ -213,8 +219,9 @@ def best_view_set(
     the highest average level of saliency", scored here by any per-vertex map
     (the visual-attention method scores with its own image maps, 000 Eq. 3).
 
-    ``prune``: as for :func:`best_viewpoint`, by set (the views of the sets within
-    the band are scored in full; the other views get −inf)."""
+    ``prune`` (on meshes of more than :data:`PRUNE_VERTICES` vertices): as for
+    :func:`best_viewpoint`, by set (the views of the sets within the band are scored
+    in full; the other views get −inf)."""
     views = views or attention_views()
     if prune and len(renderer.vertices) > PRUNE_VERTICES:
         keep_sets = _estimate_keep(renderer, saliency, views.viewpoints, size, views.sets)

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from workers.config import job_threads
+from workers.geometry.measures import bounding_box
 from workers.progress import Progress, null_progress
 from workers.simplify import SimplifiedMesh
 from workers.simplify.engine.checks import FLIP_COS
@@ -215,11 +216,12 @@ def collapse(
     into a high-valence vertex. Each pass raises the key limit to the new
     percentile; when a tenth of the level's collapses is left (or a pass
     removes under 1 % of what is left to sweep) the heaps are rebuilt from the
-    bests and finish the level in exact key order. A level where free
-    collapses abound (its 30th percentile key is 0, as on the flat patches of
-    a midpoint subdivision) takes no sweeps: the heap takes free collapses one
-    next to the other (in effect a stack, the neighbourhood still in cache),
-    where a sweep meets them apart. Why sweep at all: on a smooth mesh the heap
+    bests and finish the level in exact key order. Where free collapses abound
+    (the 30th percentile key is 0 at the first pass, as on the flat patches of a
+    midpoint subdivision), the heaps first take every collapse of key 0, one
+    next to the other (in effect a stack, the neighbourhood still in cache,
+    where a sweep would meet them apart), and the sweeps then start on the keys
+    left. Why sweep at all: on a smooth mesh the heap
     pops collapses all over the surface, so nearly every collapse starts with
     cold memory; a sweep walks the surface. This is fast-simplification's own
     schedule (threshold passes over the mesh) for the cheap early collapses,
@@ -285,8 +287,7 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
     m = len(faces_in)
     if m and (int(faces_in.min()) < 0 or int(faces_in.max()) >= n):
         raise ValueError("face indices out of range of the vertices")
-    lo = pos0.min(axis=0) if n else np.zeros(3)
-    hi = pos0.max(axis=0) if n else np.zeros(3)
+    lo, hi = bounding_box(pos0) if n else (np.zeros(3), np.zeros(3))
     diag = float(np.linalg.norm(hi - lo)) or 1.0
     centre = 0.5 * (lo + hi)
     # Work on vertices and faces sorted along a space-filling curve, so that a
@@ -300,12 +301,11 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
     sal = np.zeros(n) if saliency is None else np.asarray(saliency, dtype=np.float64)[order]
     blocked = np.zeros(n, dtype=bool) if locked is None else np.asarray(locked, dtype=bool)[order]
     face_alive = np.ones(m, dtype=bool)
-    alive = np.zeros(n, dtype=bool)
-    alive[faces_w.ravel()] = True
 
     progress(0.0, "quadrics")
     # refs grow by appending each new vertex's fan: give them room.
     vstart, vcount, ref_face, ref_corner, used = build_refs(faces_w, face_alive, n, 2 * 3 * m)
+    alive = vcount > 0  # the vertices some face uses
     if wedges is not None:
         wedge_w = np.asarray(wedges, dtype=np.int64).reshape(-1, 3)
         if wedge_w.shape != faces_in.shape:

@@ -69,7 +69,9 @@ def sift_up(H, hpos, i):
     put(H, hpos, i, k0, k1)
 
 
-@nb.njit(cache=True)
+# hset, hremove (and layout.neighbours) are inlined into the collapse loop, which calls
+# them several times per collapse (benchmarks/results/engine_experiments.md).
+@nb.njit(cache=True, inline="always")
 def hset(H, hpos, size, v, kb):
     """Insert v with key bits kb or change its key; returns the new size."""
     i = hpos[v]
@@ -87,7 +89,7 @@ def hset(H, hpos, size, v, kb):
     return size
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def hremove(H, hpos, size, v):
     i = hpos[v]
     if i < 0:

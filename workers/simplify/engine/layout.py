@@ -109,7 +109,7 @@ def append(buf, n, x):
     return buf, n + 1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def neighbours(v, faces, face_alive, vstart, vcount, ref_face, mark, tick, out):
     """Distinct neighbours of v over its live faces into ``out``; returns (count, out)."""
     nn = 0

@@ -62,15 +62,20 @@ class Trace:
     partitioned: list[bool] = field(default_factory=list)
     #: Per sweep run (one vertex range in one pass): the faces it removed.
     swept: list[int] = field(default_factory=list)
+    #: Per run of a sweep phase's first, free-collapse round (heap order up to key
+    #: 0; see :meth:`Kernel.sweeps`): the faces it removed.
+    freed: list[int] = field(default_factory=list)
     #: The enclosing block's trace, which records the same.
     outer: Trace | None = field(default=None, repr=False)
 
-    def record(self, partitioned: bool | None = None, swept: list[int] | None = None) -> None:
+    def record(self, partitioned: bool | None = None, swept: list[int] | None = None,
+               freed: list[int] | None = None) -> None:
         trace = self
         while trace is not None:
             if partitioned is not None:
                 trace.partitioned.append(partitioned)
             trace.swept += swept or []
+            trace.freed += freed or []
             trace = trace.outer
 
 
@@ -253,29 +258,33 @@ class Kernel:
             if keys.size == 0:
                 break
             tau = float(np.quantile(keys, self.schedule.sweep_quantile))
-            if first and tau <= 0.0:
-                # Free collapses abound (key 0: flat patches). The heap takes them
-                # one next to the other (a stack, in effect) while a sweep meets
-                # them apart, so such a level stays with the heap.
-                return faces_left
+            free = first and tau <= 0.0
             first = False
             share = -(-(faces_left - sweep_stop) // parts)
             for st in states:
                 st[1] = share
 
-            def one(p, tau=tau):
+            def one(p, tau=tau, free=free):
+                if free:
+                    # Free collapses abound (key 0: flat patches). The heaps take them
+                    # first, one next to the other (a stack, in effect), where a sweep
+                    # would meet them apart; the sweeps then start on the keys left.
+                    return self.run(heaps[p], states[p], 0, lock, 0.0, marks[p], seens[p])
                 return self.run(heaps[p], states[p], 0, lock, tau, marks[p], seens[p],
                                 sweep=(bounds[p], bounds[p + 1]))  # fmt: skip
 
             codes = list(pool.map(one, range(parts))) if pool is not None else [one(0)]
             removed = [share - int(st[1]) for st in states]
-            self.trace.record(swept=removed)
+            if free:
+                self.trace.record(freed=removed)
+            else:
+                self.trace.record(swept=removed)
             done = sum(removed)
             faces_left -= done
             report(faces_left)
             if loop.REFS_FULL in codes:
                 compacted(faces_left)
-            elif done < self.schedule.sweep_min_progress * share * parts:
+            elif not free and done < self.schedule.sweep_min_progress * share * parts:
                 break
         for p in range(parts):
             states[p][0] = self.heap_from_bests(heaps[p], bounds[p], bounds[p + 1], lock)

@@ -214,9 +214,9 @@ def _indices(values01: np.ndarray) -> np.ndarray:
 
 #: The maps' OKLab tables as :func:`derive_oklab` makes them, shipped with the package
 #: (``python -m workers.colormaps`` rewrites the file): deriving them imports
-#: scipy.interpolate and bisects 8,193 chromas 40 times, about 0.1 s that every
-#: job's process paid on its first coloured export. A test checks the file against
-#: the derivation.
+#: scipy.interpolate and bisects 8,193 chromas 40 times, which every job's process
+#: paid on its first coloured export (the ``export`` stage of
+#: ``benchmarks/results/job.md``). A test checks the file against the derivation.
 TABLES_FILE = Path(__file__).with_name("colormap_tables.npz")
 
 

@@ -766,10 +766,11 @@ def test_sweeps_have_the_error_of_the_exact_greedy_order(name, monkeypatch):
 
 @pytest.mark.parametrize("threads", ["1", "2"])
 def test_free_collapses_go_first_then_the_sweeps(threads, monkeypatch):
-    # A midpoint subdivision splits every triangle into four coplanar ones: a third
-    # of the edges collapse for free (key 0). The heaps take those first, then the
-    # sweeps run on the keys left; against the exact greedy order the error keeps
-    # the bounds the sweeps keep elsewhere, and the surface stays closed and manifold.
+    # A midpoint subdivision splits every triangle into four coplanar ones: a midpoint
+    # collapses onto either end of its original edge for free (key 0). The heaps take
+    # those first, then the sweeps run on the keys left; against the exact greedy order
+    # the error keeps the bounds the sweeps keep elsewhere, and the surface stays
+    # closed and manifold.
     from workers.metrics import error_report
 
     monkeypatch.setenv("SALIENCE_THREADS", threads)

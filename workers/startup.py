@@ -16,9 +16,9 @@ def start_numba(timer: StageTimer, progress: Progress) -> None:
 
     numba builds its typing and target registries on the first kernel call of a
     process (a fixed cost, whatever the kernel and the mesh; ``benchmarks/job.py``
-    measures it), so
-    without this the first job of a fresh process (``salience run``'s) would count
-    that inside whichever of its stages first calls a kernel. Here it is its own
+    measures it), so without this the first job of a fresh process (``salience
+    run``'s) would count that inside whichever of its stages first calls a kernel.
+    Here it is its own
     stage, and only the job that pays it reports it: service workers pay it in
     :func:`workers.pipeline.warm_up`, before their first job, and the later jobs of
     one process (``salience run --each``) not at all. Loading a cached kernel

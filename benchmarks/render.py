@@ -19,11 +19,11 @@ fandisk (12,946 faces), nefertiti (99,938 faces), igea (269K faces) midpoint-
 subdivided once with ``trimesh.remesh.subdivide`` (1,077,528 faces; no 1M-face mesh
 exists in the data, so this one is built).
 
-Targets on this 2-core machine: ≥ 5 M rays/s at 100K faces; a 62-view scan at
-600×450 ≤ 5 s. The machine is shared: besides wall times the table gives the CPU
-seconds (process time over both render threads) of the same runs, which load from
-other processes does not inflate; an idle 2-core machine's wall time is between
-half and all of it.
+Targets on a 2-core machine: ≥ 5 M rays/s at 100K faces; a 62-view scan at
+600×450 ≤ 5 s. Besides wall times the table gives the CPU seconds (process time
+over both render threads) of the same runs, which leave out the time the process
+waited for a core; with both cores free, the wall time is between half and all of
+it.
 
 Thumbnails of a few real meshes go to benchmarks/out/render/ (through the job
 pipeline, lee2005 colouring).

@@ -17,7 +17,6 @@ Usage: ``.venv/bin/python benchmarks/view_pruning.py`` (a few minutes); writes
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from base_tree import best_of  # noqa: E402
 from machine import machine_load  # noqa: E402
 
 from workers.mesh.repair import prepare_surface  # noqa: E402
@@ -43,11 +43,8 @@ RESULT = ROOT / "benchmarks" / "results" / "view_pruning.md"
 
 
 def _fastest(fn, repeats: int = 3):
-    best, out = np.inf, None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
+    """(wall s, result) of the fastest of ``repeats`` calls (:func:`base_tree.best_of`)."""
+    best, _cpu, out = best_of(fn, repeats)
     return best, out
 
 

@@ -38,7 +38,7 @@ def bounding_box_diagonal(vertices: ArrayLike) -> float:
     v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     if len(v) == 0:
         return 0.0
-    lo, hi = _bounds(v)
+    lo, hi = bounding_box(v)
     return float(np.linalg.norm(hi - lo))
 
 

@@ -294,7 +294,7 @@ def _collapse(vertices, faces, targets, weights, saliency, locked, alpha, mu, bo
     # collapse's neighbourhood is close in memory; snapshots map back. int32
     # indices halve the traffic of faces and refs. Setup passes are fused: every
     # extra pass over a fresh large array costs memory bandwidth.
-    order, inv, forder = spatial_order(pos0, faces_in, 10)
+    order, inv, forder = spatial_order(pos0, faces_in, 10, lo, hi)
     rows, faces_w = gather(pos0, faces_in, order, inv, forder, centre, diag)
     pos = rows[:, 0:3]
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)[order]

@@ -154,21 +154,19 @@ def seam_flags(faces, wedge, n):
 
 
 @nb.njit(cache=True)
-def spatial_order(pos, faces, bits):
+def spatial_order(pos, faces, bits, lo, hi):
     """Vertex and face order along a Morton (Z-order) curve.
 
     Vertices are sorted by the Morton code of their cell in a 2^bits grid over
-    the bounding box (a two-pass counting sort), faces by the new index of
-    their first-ranked vertex. Returns (vertex order, inverse, face order).
+    the bounding box ``lo``–``hi`` of ``pos`` (a two-pass counting sort), faces by
+    the new index of their first-ranked vertex. Returns (vertex order, inverse,
+    face order).
     """
     n = pos.shape[0]
     m = faces.shape[0]
-    lo = np.empty(3)
     span = 0.0
     for k in range(3):
-        lo[k] = pos[:, k].min() if n else 0.0
-        ext = (pos[:, k].max() - lo[k]) if n else 0.0
-        span = max(span, ext)
+        span = max(span, hi[k] - lo[k])
     scale = ((1 << bits) - 1) / span if span > 0.0 else 0.0
     code = np.zeros(n, dtype=np.int64)
     for v in range(n):
